@@ -37,8 +37,16 @@ def ensure_env() -> None:
     if not STAMP.exists() or STAMP.read_text().strip() != _spec_hash():
         print("run.py: installing windgpc[dev] into .venv (first run only) ...", flush=True)
         subprocess.check_call(
-            [str(PY), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-             "-e", f"{ROOT}[dev]"]
+            [
+                str(PY),
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "-e",
+                f"{ROOT}[dev]",
+            ]
         )
         STAMP.write_text(_spec_hash())
 
