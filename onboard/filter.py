@@ -1,0 +1,178 @@
+"""The onboard filter step: the discrete gPC H∞ observer from a gain file.
+
+State update (discretized Luenberger filter, Eq. (42), zero-order hold at ``meta.rate_hz``)::
+
+    x⁺ = Φ x + Γ_u Δu + Γ_y Δy
+
+Wind output, in the model's track frame (the caller rotates mean and covariance to NED):
+
+* gPC coefficients of the mean wind  Z = Z_map x                      Eq. (41c)
+  (coefficient-major: Z_j = Z[3j:3j+3], Eq. (36b))
+* mean        E[w̄]   = Z_0                                            Eq. (30)–(31): E[φ_j] = 0, j ≥ 1
+* covariance  Cov[w̄] = Σ_{j≥1} ⟨φ_j²⟩ Z_j Z_jᵀ                        Eq. (31c), orthogonality
+* variance    Var[w̄_k] = Σ_{j≥1} ⟨φ_j²⟩ Z_{j,k}²                      (diagonal of the above)
+
+For a nominal gain (N_p = 1) the sum is empty: the covariance is exactly zero and the
+estimate carries ``parametric=False`` ("no parameter variance available"), which is not the
+same as "the parameters cause no variance".
+
+numpy only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from onboard.gain_file import N_WIND, GainFile, block_rigid_body_indices
+
+
+@dataclass(frozen=True)
+class WindEstimate:
+    """One filter output, in the model's track frame (x along track, z down).
+
+    ``parametric`` is False for a nominal filter: its zero covariance means "not available".
+    """
+
+    wind_track_mps: NDArray[np.float64]
+    cov_track_m2ps2: NDArray[np.float64]
+    parametric: bool
+
+    @property
+    def var_track_m2ps2(self) -> NDArray[np.float64]:
+        """Per-component variance (diagonal of the covariance), m²/s²."""
+        return np.diag(self.cov_track_m2ps2).copy()
+
+
+def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    a.setflags(write=False)
+    return a
+
+
+class WindFilter:
+    """Steps the observer of one GainFile. Holds its own state; not thread-safe.
+
+    Buffers are allocated once; ``step`` allocates only its result (a 3-vector and a 3×3).
+    """
+
+    def __init__(self, gain: GainFile) -> None:
+        self.gain = gain
+        n, n_u, n_y, n_p = gain.n_states, gain.n_u, gain.n_y, gain.n_p
+        self._n_u = n_u
+        self._n_y = n_y
+        self._n_p = n_p
+        # One matvec per step: x⁺ = [Φ Γ_u Γ_y] [x; Δu; Δy]  (Eq. (42), discretized)
+        self._m = np.ascontiguousarray(np.hstack([gain.Phi, gain.Gamma_u, gain.Gamma_y]))
+        self._zmap = np.ascontiguousarray(gain.Z_map)
+        self._norms_hi = np.ascontiguousarray(gain.norms[1:, None])  # ⟨φ_j²⟩, j ≥ 1
+        self._rigid_idx = block_rigid_body_indices(gain.meta, n_p)
+        self._xv = np.zeros(n + n_u + n_y)  # [x; Δu; Δy]
+        self._x = self._xv[:n]  # view: the state
+        self._du = self._xv[n : n + n_u]
+        self._dy = self._xv[n + n_u :]
+        self._uy = self._xv[n:]
+        self._x_next = np.zeros(n)
+        self._z = np.zeros(N_WIND * n_p)
+        self._zw = np.zeros((max(n_p - 1, 0), N_WIND))
+        self.n_steps = 0
+
+    # -- state -----------------------------------------------------------------------------
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """A copy of the current state x."""
+        return self._x.copy()
+
+    def reset(self, x0: ArrayLike | None = None) -> None:
+        """Set the state to ``x0`` (default zeros: the trim point) and the step count to 0."""
+        if x0 is None:
+            self._x.fill(0.0)
+        else:
+            a = np.asarray(x0, dtype=np.float64)
+            if a.shape != self._x.shape:
+                raise ValueError(f"x0 must have shape {self._x.shape}, got {a.shape}")
+            self._x[:] = a
+        self.n_steps = 0
+
+    def reset_rigid_body(self) -> None:
+        """Zero the rigid-body perturbation states of every gPC block; keep the wind states ζ.
+
+        Used at a new straight segment: the perturbations restart about the new nominal track
+        while the low-pass wind states (Eq. (19)) carry over.
+        """
+        self._x[self._rigid_idx] = 0.0
+
+    # -- step -----------------------------------------------------------------------------
+    def step(self, du: ArrayLike, dy: ArrayLike) -> WindEstimate:
+        """Advance one sample with input and measurement perturbations about trim."""
+        du_a = np.asarray(du)
+        dy_a = np.asarray(dy)
+        if du_a.shape != self._du.shape or dy_a.shape != self._dy.shape:
+            raise ValueError(
+                f"step needs du ({self._n_u},) and dy ({self._n_y},), "
+                f"got {du_a.shape} and {dy_a.shape}"
+            )
+        self._du[:] = du_a
+        self._dy[:] = dy_a
+        if not math.isfinite(float(self._uy.sum())):  # NaN/inf anywhere in du or dy
+            raise ValueError("filter input has non-finite entries (du or dy)")
+        np.matmul(self._m, self._xv, out=self._x_next)  # Φ x + Γ_u Δu + Γ_y Δy, Eq. (42)
+        self._x[:] = self._x_next
+        self.n_steps += 1
+        return self.estimate()
+
+    def estimate(self) -> WindEstimate:
+        """Wind mean and covariance of the current state (no state change)."""
+        z = self._z
+        np.matmul(self._zmap, self._x, out=z)  # Z = Z_map x, Eq. (41c)
+        mean = z[:N_WIND].copy()  # Z_0: E[w̄]
+        if self._n_p == 1:
+            cov = np.zeros((N_WIND, N_WIND))
+        else:
+            zh = z[N_WIND:].reshape(self._n_p - 1, N_WIND)  # rows Z_jᵀ, j ≥ 1 (view)
+            np.multiply(zh, self._norms_hi, out=self._zw)  # ⟨φ_j²⟩ Z_jᵀ
+            cov = zh.T @ self._zw  # Σ_{j≥1} ⟨φ_j²⟩ Z_j Z_jᵀ, Eq. (31c)
+        return WindEstimate(_ro(mean), _ro(cov), parametric=not self.gain.is_nominal)
+
+
+def simulate(
+    gain: GainFile,
+    du_seq: ArrayLike,
+    dy_seq: ArrayLike,
+    x0: ArrayLike | None = None,
+) -> NDArray[np.float64]:
+    """Offline simulation of the same observer: states x_1..x_T after each of T steps.
+
+    ``du_seq`` is (T, n_u), ``dy_seq`` (T, n_y); returns (T, n). The input terms are
+    computed for all steps at once, then x_{k+1} = Φ x_k + (Γ_u Δu_k + Γ_y Δy_k).
+    """
+    du = np.asarray(du_seq, dtype=np.float64)
+    dy = np.asarray(dy_seq, dtype=np.float64)
+    if du.ndim != 2 or du.shape[1] != gain.n_u:
+        raise ValueError(f"du_seq must be (T, {gain.n_u}), got {du.shape}")
+    if dy.shape != (du.shape[0], gain.n_y):
+        raise ValueError(f"dy_seq must be ({du.shape[0]}, {gain.n_y}), got {dy.shape}")
+    forcing = du @ gain.Gamma_u.T + dy @ gain.Gamma_y.T  # (T, n)
+    x = np.zeros(gain.n_states) if x0 is None else np.array(x0, dtype=np.float64)
+    out = np.empty((du.shape[0], gain.n_states))
+    for k in range(du.shape[0]):
+        x = gain.Phi @ x + forcing[k]
+        out[k] = x
+    return out
+
+
+def wind_from_states(
+    gain: GainFile, states: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Vectorized wind mean (T, 3) and covariance (T, 3, 3) of states (T, n).
+
+    Same formulas as :meth:`WindFilter.estimate` (Eq. (41c), (31c)).
+    """
+    x = np.atleast_2d(np.asarray(states, dtype=np.float64))
+    z = (x @ gain.Z_map.T).reshape(x.shape[0], gain.n_p, N_WIND)
+    mean = z[:, 0, :].copy()
+    zh = z[:, 1:, :]
+    cov = np.einsum("tji,j,tjk->tik", zh, gain.norms[1:], zh)
+    return mean, cov

@@ -1,0 +1,179 @@
+"""What every sink receives: one EstimateRow per filter step, valid or not.
+
+Frames and units: NED (north, east, down), m/s for the wind, m²/s² for (co)variances,
+``time_s`` in seconds since the first sample of the run (the pipeline defines the origin;
+sinks write it as given so replay and live runs of the same log give the same rows).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, TextIO, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from onboard.errors import ConfigError
+
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def _ro(a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
+    out = np.array(a, dtype=np.float64, copy=True)
+    if out.shape != shape:
+        raise ValueError(f"EstimateRow.{name} must have shape {shape}, got {out.shape}")
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class EstimateRow:
+    """One output row.
+
+    wind_ned_mps: mean wind (N, E, D), m/s; NaN when invalid.
+    var_ned_m2ps2: variance of each component from parametric uncertainty, m²/s².
+    cov_ned: full 3×3 covariance in NED, m²/s² (var_ned_m2ps2 is its diagonal).
+    reason: why the row is invalid ("" when valid; never empty when invalid).
+    parametric: False when no parameter variance is available (nominal filter): the zero
+        variance then means "not computed", not "certain".
+    position_ned_m: optional vehicle position (N, E, D) for the 3D track (rerun sink).
+    time_usec: optional MAVLink timestamp for WIND_COV (default round(time_s·1e6)).
+    alt_msl_m: optional altitude (MSL) for WIND_COV.wind_alt (NaN when unknown).
+    """
+
+    time_s: float
+    valid: bool
+    wind_ned_mps: NDArray[np.float64]
+    var_ned_m2ps2: NDArray[np.float64]
+    cov_ned: NDArray[np.float64]
+    reason: str
+    parametric: bool
+    position_ned_m: NDArray[np.float64] | None = None
+    time_usec: int | None = None
+    alt_msl_m: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "time_s", float(self.time_s))
+        object.__setattr__(self, "valid", bool(self.valid))
+        object.__setattr__(self, "parametric", bool(self.parametric))
+        object.__setattr__(self, "wind_ned_mps", _ro(self.wind_ned_mps, (3,), "wind_ned_mps"))
+        object.__setattr__(self, "var_ned_m2ps2", _ro(self.var_ned_m2ps2, (3,), "var_ned_m2ps2"))
+        object.__setattr__(self, "cov_ned", _ro(self.cov_ned, (3, 3), "cov_ned"))
+        if self.position_ned_m is not None:
+            object.__setattr__(
+                self, "position_ned_m", _ro(self.position_ned_m, (3,), "position_ned_m")
+            )
+        if "\n" in self.reason or "\r" in self.reason:
+            raise ValueError("EstimateRow.reason must be one line")
+        if self.valid and not np.isfinite(self.wind_ned_mps).all():
+            raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
+        if not self.valid and not self.reason:
+            raise ValueError("an invalid EstimateRow needs a reason")
+
+    @classmethod
+    def from_cov(
+        cls,
+        time_s: float,
+        wind_ned_mps: ArrayLike,
+        cov_ned: ArrayLike,
+        parametric: bool,
+        **optional: Any,
+    ) -> EstimateRow:
+        """A valid row; the variances are the covariance's diagonal."""
+        cov = np.asarray(cov_ned, dtype=np.float64)
+        return cls(
+            time_s=time_s,
+            valid=True,
+            wind_ned_mps=np.asarray(wind_ned_mps, dtype=np.float64),
+            var_ned_m2ps2=np.diag(cov).copy() if cov.shape == (3, 3) else cov,
+            cov_ned=cov,
+            reason="",
+            parametric=parametric,
+            **optional,
+        )
+
+    @classmethod
+    def invalid(cls, time_s: float, reason: str, **optional: Any) -> EstimateRow:
+        """An invalid row: NaN wind, variance and covariance, with its reason."""
+        return cls(
+            time_s=time_s,
+            valid=False,
+            wind_ned_mps=np.array(_NAN3),
+            var_ned_m2ps2=np.array(_NAN3),
+            cov_ned=np.full((3, 3), math.nan),
+            reason=reason,
+            parametric=False,
+            **optional,
+        )
+
+
+@runtime_checkable
+class Sink(Protocol):
+    """Receives rows; ``close`` flushes and releases the destination (idempotent)."""
+
+    def write(self, row: EstimateRow) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class FanOut:
+    """Writes each row to every sink; closes all of them (also after an error in one)."""
+
+    def __init__(self, sinks: Iterable[Sink]) -> None:
+        self.sinks = list(sinks)
+
+    def write(self, row: EstimateRow) -> None:
+        for s in self.sinks:
+            s.write(row)
+
+    def close(self) -> None:
+        first: BaseException | None = None
+        for s in self.sinks:
+            try:
+                s.close()
+            except Exception as exc:  # close the others, then re-raise the first
+                first = first or exc
+        if first is not None:
+            raise first
+
+    def __enter__(self) -> FanOut:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# -- shared plumbing of the text sinks (CSV, JSON lines) ---------------------------------
+
+def open_text_destination(dest: str | os.PathLike[str] | TextIO | None) -> tuple[TextIO, bool]:
+    """(stream, owned). ``None`` or ``"-"`` is stdout (not closed by the sink)."""
+    if dest is None or (isinstance(dest, str) and dest == "-"):
+        return sys.stdout, False
+    if hasattr(dest, "write"):
+        return dest, False  # type: ignore[return-value]
+    p = Path(dest)  # type: ignore[arg-type]
+    try:
+        # Line-buffered, and the sinks also flush after every row: a kill loses at most
+        # the row being written.
+        return p.open("w", encoding="utf-8", newline="", buffering=1), True
+    except OSError as exc:
+        raise ConfigError(f"cannot open output {p}: {exc.strerror or exc}") from exc
+
+
+def fmt_float(x: float) -> str:
+    """Shortest round-trip text of a float (``repr``): ``nan``, ``inf``, ``0.1``, ``1e-05``."""
+    return repr(float(x))
+
+
+def flush_stream(stream: TextIO, fsync: bool) -> None:
+    stream.flush()
+    if fsync:
+        try:
+            os.fsync(stream.fileno())
+        except (OSError, ValueError):
+            pass

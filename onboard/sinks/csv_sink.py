@@ -1,0 +1,71 @@
+"""CSV sink.
+
+Header (exactly): ``time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason``.
+Units: seconds since the first sample, m/s (NED), m²/s². ``valid`` is 1 or 0. Numbers are
+written with ``repr`` precision (shortest text that round-trips the float64), so replay
+equality can be checked to 1e-9 and beyond. Invalid rows keep ``valid=0``, the reason, and
+``nan`` in the wind and variance fields (chosen over empty fields: every column parses as a
+float). The covariance is not in the CSV (use the JSON-lines sink).
+
+Each row is flushed as it is written (line-buffered file plus an explicit flush; optional
+``fsync``), so a killed process loses at most the row being written.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from typing import TextIO
+
+from onboard.sinks.base import EstimateRow, flush_stream, fmt_float, open_text_destination
+
+CSV_HEADER: tuple[str, ...] = (
+    "time_s", "valid", "wind_n", "wind_e", "wind_d", "var_n", "var_e", "var_d", "reason",
+)
+
+
+def csv_fields(row: EstimateRow) -> list[str]:
+    """The CSV fields of one row, as text, in header order."""
+    return [
+        fmt_float(row.time_s),
+        "1" if row.valid else "0",
+        *(fmt_float(v) for v in row.wind_ned_mps),
+        *(fmt_float(v) for v in row.var_ned_m2ps2),
+        row.reason,
+    ]
+
+
+class CsvSink:
+    """Writes rows to a path, an open text stream, or stdout (``None`` / ``"-"``)."""
+
+    def __init__(
+        self, dest: str | os.PathLike[str] | TextIO | None = None, *, fsync: bool = False
+    ) -> None:
+        self._stream, self._owned = open_text_destination(dest)
+        self._fsync = fsync
+        self._writer = csv.writer(self._stream, lineterminator="\n")
+        self._closed = False
+        self.rows_written = 0
+        self._writer.writerow(CSV_HEADER)
+        flush_stream(self._stream, self._fsync)
+
+    def write(self, row: EstimateRow) -> None:
+        if self._closed:
+            raise ValueError("CsvSink is closed")
+        self._writer.writerow(csv_fields(row))
+        flush_stream(self._stream, self._fsync)
+        self.rows_written += 1
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        flush_stream(self._stream, self._fsync)
+        if self._owned:
+            self._stream.close()
+
+    def __enter__(self) -> CsvSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
