@@ -1,0 +1,637 @@
+"""Sans-I/O MAVLink decoder: bytes in, typed records out (in the manner of h11).
+
+The I/O side (UDP/TCP/serial protocol, tlog reader) only calls :meth:`Decoder.feed` with
+the bytes it got and the time it got them; nothing here reads or writes anything.
+
+Framing is done here, payload decoding by pymavlink (``ardupilotmega`` v2 dialect, which
+includes ``common``, so PX4 and ArduPilot streams both parse). pymavlink's own
+``parse_char``/``parse_buffer`` (``robust_parsing=True``) was checked and not used for
+framing, because:
+
+* after a candidate frame fails (bad CRC, bad length) it drops the whole candidate length,
+  so a junk 0xFD/0xFE byte with a large "length" swallows the good frames behind it;
+* a frame with a message id it does not know is returned as a message without any CRC
+  check, so junk that starts with 0xFD almost always "decodes" as an unknown message.
+
+Here a candidate frame that does not verify (unknown id, bad CRC, bad structure) costs
+one byte: scanning resumes at the byte after its start marker, so no verified frame is
+ever lost behind junk, and every discarded byte is counted. Each step consumes at least
+one byte, so junk cannot make it hang, and the buffer never holds more than one frame.
+
+Counters (``Decoder.counters``, all ints):
+
+``bytes_in``            bytes fed
+``junk_bytes``          bytes discarded outside any verified frame
+``frames_ok``           frames that verified (CRC, and signature when a key is set) and decoded
+``bad_crc``             candidates of a known message id whose CRC did not match
+``bad_data``            candidates with an impossible header (incompat flags) or a payload
+                        pymavlink could not unpack
+``unknown_msgid``       candidates whose message id is not in the dialect (the CRC cannot be
+                        checked without the message's CRC_EXTRA, so they are not trusted)
+``unsupported_type``    verified frames of a message this runtime does not use
+``nan_field``           records rejected because a needed field was NaN, inf or absurd
+``epoch_time``          records rejected because their time field is a Unix time, not boot time
+``not_updated``         HIGHRES_IMU frames whose gyro fields are flagged as not updated
+``lost``                frames missing according to the per-(sysid, compid) sequence numbers
+``duplicate``           frames repeating the previous sequence number of their sender
+``reordered``           frames arriving after a later one, filling a gap counted as lost
+                        (``lost`` is decreased again: it counts frames never seen)
+``seq_reset``           senders that restarted their sequence numbers (reboot)
+``signed``              signed frames seen
+``signed_no_key``       signed frames accepted without checking (no key given)
+``bad_signature``       signed frames rejected (wrong signature or replayed timestamp)
+``unsigned_rejected``   unsigned frames rejected because a key is set and unsigned is not allowed
+``truncated``           a candidate frame left incomplete at :meth:`Decoder.close` (0 or 1
+                        per close)
+
+Sequence numbers are tracked per (sysid, compid) by this module: pymavlink's
+``packet_loss()`` counts a duplicate as 255 lost frames. Duplicates and reordered frames
+are counted, not dropped: dropping by time is the alignment stage's job.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import struct
+from collections import deque
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as _mav
+
+from onboard.records import (
+    ActuatorOutputs,
+    Attitude,
+    AttitudeQuaternion,
+    AutopilotWind,
+    BodyRates,
+    CommandAck,
+    GlobalPosition,
+    Heartbeat,
+    PositionNed,
+    Received,
+    Record,
+    SystemTime,
+    VfrHud,
+)
+
+COUNTER_KEYS: tuple[str, ...] = (
+    "bytes_in",
+    "junk_bytes",
+    "frames_ok",
+    "bad_crc",
+    "bad_data",
+    "unknown_msgid",
+    "unsupported_type",
+    "nan_field",
+    "epoch_time",
+    "not_updated",
+    "lost",
+    "duplicate",
+    "reordered",
+    "seq_reset",
+    "signed",
+    "signed_no_key",
+    "bad_signature",
+    "unsigned_rejected",
+    "truncated",
+)
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+_HEADER_V1 = 6
+_HEADER_V2 = 10
+_SIGNATURE_LEN = 13
+_IFLAG_SIGNED = 0x01
+_MAGIC_RE = re.compile(b"[\xfd\xfe]")
+
+# Physical plausibility limits ("absurd" values are rejected like NaN).
+MAX_ANGLE_RAD = 2.0 * math.pi + 1e-3  # some autopilots send yaw in [0, 2π)
+MAX_PITCH_RAD = 0.5 * math.pi + 1e-3
+MAX_RATE_RADPS = 50.0  # above any MEMS gyro's range (2000 °/s ≈ 34.9 rad/s)
+MAX_POS_M = 1.0e7
+MAX_SPEED_MPS = 1000.0
+MAX_WIND_MPS = 100.0
+QUAT_NORM_TOL = 0.1
+# MAVLink "time_usec" is Unix time when this large (≥ 2001-09-09), boot time otherwise.
+_UNIX_TIME_MIN_US = 1_000_000_000_000_000
+_HIGHRES_GYRO_BITS = 0b111000  # HIGHRES_IMU fields_updated: xgyro, ygyro, zgyro
+_WRAP32_US = 1 << 32
+
+
+class _Reject(Exception):
+    """A record could not be made from a verified frame; ``kind`` is the counter."""
+
+    def __init__(self, kind: str) -> None:
+        super().__init__(kind)
+        self.kind = kind
+
+
+def _finite(*values: float, limit: float = math.inf) -> None:
+    for v in values:
+        if not (math.isfinite(v) and abs(v) <= limit):
+            raise _Reject("nan_field")
+
+
+def _boot_us_from_usec(time_usec: int) -> int:
+    if time_usec >= _UNIX_TIME_MIN_US:
+        raise _Reject("epoch_time")
+    return int(time_usec)
+
+
+def _attitude(m: Any) -> Attitude:
+    _finite(m.roll, m.yaw, limit=MAX_ANGLE_RAD)
+    _finite(m.pitch, limit=MAX_PITCH_RAD)
+    _finite(m.rollspeed, m.pitchspeed, m.yawspeed, limit=MAX_RATE_RADPS)
+    return Attitude(
+        time_boot_us=int(m.time_boot_ms) * 1000,
+        roll_rad=m.roll,
+        pitch_rad=m.pitch,
+        yaw_rad=m.yaw,
+        rollspeed_radps=m.rollspeed,
+        pitchspeed_radps=m.pitchspeed,
+        yawspeed_radps=m.yawspeed,
+    )
+
+
+def _attitude_quaternion(m: Any) -> AttitudeQuaternion:
+    q = (m.q1, m.q2, m.q3, m.q4)
+    _finite(*q, limit=1.0 + QUAT_NORM_TOL)
+    if abs(math.sqrt(sum(c * c for c in q)) - 1.0) > QUAT_NORM_TOL:
+        raise _Reject("nan_field")
+    _finite(m.rollspeed, m.pitchspeed, m.yawspeed, limit=MAX_RATE_RADPS)
+    return AttitudeQuaternion(
+        time_boot_us=int(m.time_boot_ms) * 1000,
+        q_wxyz=q,
+        rollspeed_radps=m.rollspeed,
+        pitchspeed_radps=m.pitchspeed,
+        yawspeed_radps=m.yawspeed,
+        reset_counter=None,
+    )
+
+
+def _highres_imu(m: Any) -> BodyRates:
+    if (int(m.fields_updated) & _HIGHRES_GYRO_BITS) != _HIGHRES_GYRO_BITS:
+        raise _Reject("not_updated")
+    _finite(m.xgyro, m.ygyro, m.zgyro, limit=MAX_RATE_RADPS)
+    return BodyRates(
+        time_boot_us=_boot_us_from_usec(m.time_usec),
+        p_radps=m.xgyro,
+        q_radps=m.ygyro,
+        r_radps=m.zgyro,
+        source="HIGHRES_IMU",
+    )
+
+
+def _local_position_ned(m: Any) -> PositionNed:
+    _finite(m.x, m.y, m.z, limit=MAX_POS_M)
+    _finite(m.vx, m.vy, m.vz, limit=MAX_SPEED_MPS)
+    return PositionNed(
+        time_boot_us=int(m.time_boot_ms) * 1000,
+        x_m=m.x,
+        y_m=m.y,
+        z_m=m.z,
+        vx_mps=m.vx,
+        vy_mps=m.vy,
+        vz_mps=m.vz,
+    )
+
+
+def _global_position_int(m: Any) -> GlobalPosition:
+    lat, lon = m.lat * 1e-7, m.lon * 1e-7
+    if abs(lat) > 90.0 or abs(lon) > 180.0:
+        raise _Reject("nan_field")
+    hdg = int(m.hdg)
+    return GlobalPosition(
+        time_boot_us=int(m.time_boot_ms) * 1000,
+        lat_deg=lat,
+        lon_deg=lon,
+        alt_msl_m=m.alt * 1e-3,
+        alt_rel_m=m.relative_alt * 1e-3,
+        vn_mps=m.vx * 1e-2,
+        ve_mps=m.vy * 1e-2,
+        vd_mps=m.vz * 1e-2,
+        heading_deg=None if hdg == 65535 else hdg * 1e-2,
+    )
+
+
+def _servo_output_raw(m: Any) -> ActuatorOutputs:
+    outputs = tuple(float(getattr(m, f"servo{i}_raw")) for i in range(1, 17))
+    return ActuatorOutputs(
+        time_boot_us=_boot_us_from_usec(m.time_usec),
+        outputs=outputs,
+        normalized=False,
+        port=int(m.port),
+        source="SERVO_OUTPUT_RAW",
+    )
+
+
+def _heartbeat(m: Any) -> Heartbeat:
+    h = m.get_header()
+    return Heartbeat(
+        sysid=int(h.srcSystem),
+        compid=int(h.srcComponent),
+        mav_type=int(m.type),
+        autopilot=int(m.autopilot),
+        base_mode=int(m.base_mode),
+        custom_mode=int(m.custom_mode),
+        system_status=int(m.system_status),
+    )
+
+
+def _vfr_hud(m: Any) -> VfrHud:
+    _finite(m.airspeed, m.groundspeed, m.climb, limit=MAX_SPEED_MPS)
+    _finite(m.alt, limit=MAX_POS_M)
+    return VfrHud(
+        airspeed_mps=m.airspeed,
+        groundspeed_mps=m.groundspeed,
+        heading_deg=float(m.heading),
+        throttle_pct=float(m.throttle),
+        alt_m=m.alt,
+        climb_mps=m.climb,
+    )
+
+
+def _wind_cov(m: Any) -> AutopilotWind:
+    # PX4 sends NaN wind_z when it does not estimate vertical wind.
+    _finite(m.wind_x, m.wind_y, limit=MAX_WIND_MPS)
+    wind_d = m.wind_z if math.isfinite(m.wind_z) else None
+    if wind_d is not None:
+        _finite(wind_d, limit=MAX_WIND_MPS)
+    return AutopilotWind(
+        time_boot_us=_boot_us_from_usec(m.time_usec),
+        wind_n_mps=m.wind_x,
+        wind_e_mps=m.wind_y,
+        wind_d_mps=wind_d,
+        var_n_m2ps2=None,
+        var_e_m2ps2=None,
+        source="WIND_COV",
+    )
+
+
+def _wind_ardupilot(m: Any) -> AutopilotWind:
+    """ArduPilot WIND: ``direction`` is where the wind comes FROM (deg, clockwise from
+    north), ``speed`` its speed in the ground plane; ``speed_z`` is ArduPilot's wind.z
+    (NED, down positive). The velocity the air moves with is the opposite of the "from"
+    direction: v_NED = -speed [cos(dir), sin(dir)]."""
+    _finite(m.direction, limit=720.0)
+    _finite(m.speed, m.speed_z, limit=MAX_WIND_MPS)
+    d = math.radians(m.direction)
+    return AutopilotWind(
+        time_boot_us=None,
+        wind_n_mps=-m.speed * math.cos(d),
+        wind_e_mps=-m.speed * math.sin(d),
+        wind_d_mps=m.speed_z,
+        var_n_m2ps2=None,
+        var_e_m2ps2=None,
+        source="WIND",
+    )
+
+
+def _command_ack(m: Any) -> CommandAck:
+    return CommandAck(command=int(m.command), result=int(m.result))
+
+
+def _system_time(m: Any) -> SystemTime:
+    return SystemTime(time_unix_us=int(m.time_unix_usec), time_boot_us=int(m.time_boot_ms) * 1000)
+
+
+_CONVERTERS: dict[int, Callable[[Any], Record]] = {
+    _mav.MAVLINK_MSG_ID_ATTITUDE: _attitude,
+    _mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _attitude_quaternion,
+    _mav.MAVLINK_MSG_ID_HIGHRES_IMU: _highres_imu,
+    _mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position_ned,
+    _mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position_int,
+    _mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: _servo_output_raw,
+    _mav.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
+    _mav.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
+    _mav.MAVLINK_MSG_ID_WIND_COV: _wind_cov,
+    _mav.MAVLINK_MSG_ID_WIND: _wind_ardupilot,
+    _mav.MAVLINK_MSG_ID_COMMAND_ACK: _command_ack,
+    _mav.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
+}
+
+SUPPORTED_MESSAGES: frozenset[str] = frozenset(_mav.mavlink_map[i].msgname for i in _CONVERTERS)
+
+
+def frame_length(buf: bytes | bytearray, i: int) -> int | None:
+    """Total length of the candidate frame starting at ``buf[i]`` (a start marker), or
+    ``None`` when its header is not complete yet; -1 when the header is impossible
+    (MAVLink2 incompat flags other than "signed")."""
+    n = len(buf) - i
+    if buf[i] == MAGIC_V1:
+        if n < 2:
+            return None
+        return buf[i + 1] + _HEADER_V1 + 2
+    if n < 3:
+        return None
+    incompat = buf[i + 2]
+    if incompat & ~_IFLAG_SIGNED:
+        return -1
+    signed = _SIGNATURE_LEN if incompat & _IFLAG_SIGNED else 0
+    return buf[i + 1] + _HEADER_V2 + 2 + signed
+
+
+def _msgid_of(frame: bytearray) -> int:
+    if frame[0] == MAGIC_V1:
+        return frame[5]
+    return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+
+
+def frame_crc_ok(frame: bytearray) -> bool | None:
+    """CRC check of a complete candidate frame; ``None`` if its message id is unknown
+    (the CRC_EXTRA seed is then unknown and the frame cannot be verified)."""
+    msgtype = _mav.mavlink_map.get(_msgid_of(frame))
+    if msgtype is None:
+        return None
+    signed = frame[0] == MAGIC_V2 and bool(frame[2] & _IFLAG_SIGNED)
+    crc_end = len(frame) - 2 - (_SIGNATURE_LEN if signed else 0)
+    if crc_end < 6:
+        return False
+    crcbuf = frame[1:crc_end]
+    crcbuf.append(msgtype.crc_extra)
+    return bool(_mav.x25crc(crcbuf).crc == struct.unpack_from("<H", frame, crc_end)[0])
+
+
+class Decoder:
+    """Incremental MAVLink decoder. Feed it bytes; it returns typed records.
+
+    ``signing_key``: a 32-byte MAVLink2 secret key. Without one, signed frames are
+    accepted unchecked and counted (``signed_no_key``); with one, their signature and
+    timestamp are checked, and unsigned frames are accepted only if ``accept_unsigned``.
+
+    Never raises on any input bytes. State is per instance; one decoder per link.
+    """
+
+    def __init__(self, *, signing_key: bytes | None = None, accept_unsigned: bool = True) -> None:
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError("MAVLink2 signing key must be 32 bytes")
+        self._mav = _mav.MAVLink(None)
+        self._mav.robust_parsing = True
+        self._key = signing_key
+        self._accept_unsigned = accept_unsigned
+        self._sig_timestamps: dict[tuple[int, int, int], int] = {}
+        self._buf = bytearray()
+        self._buf_start = 0  # stream offset of self._buf[0]
+        self._chunks: deque[tuple[int, float | None]] = deque()  # (stream offset, recv time)
+        self._counters: dict[str, int] = dict.fromkeys(COUNTER_KEYS, 0)
+        self._msg_counts: dict[str, int] = {}
+        self._seq: dict[tuple[int, int], _SeqTracker] = {}
+        self._last_boot_us: dict[tuple[int, int], int] = {}
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """A copy of the counters (keys: :data:`COUNTER_KEYS`)."""
+        return dict(self._counters)
+
+    @property
+    def msg_counts(self) -> dict[str, int]:
+        """Verified frames by message name (e.g. ``{"ATTITUDE": 328, ...}``)."""
+        return dict(self._msg_counts)
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes held waiting for the rest of a frame (at most one frame)."""
+        return len(self._buf)
+
+    def feed(self, data: bytes | bytearray | memoryview, recv_time_s: float | None = None) -> list[Received]:
+        """Add bytes received at ``recv_time_s``; return the records completed by them.
+
+        A frame's ``recv_time_s`` is that of the feed call that brought its first byte.
+        """
+        if len(data) == 0:
+            return []
+        self._counters["bytes_in"] += len(data)
+        self._chunks.append((self._buf_start + len(self._buf), recv_time_s))
+        self._buf += data
+        return self._drain(final=False)
+
+    def close(self) -> list[Received]:
+        """End of stream: decode what can still be decoded; each candidate frame left
+        incomplete is counted as ``truncated`` (its bytes as junk)."""
+        return self._drain(final=True)
+
+    def _drain(self, final: bool) -> list[Received]:
+        out: list[Received] = []
+        consumed = self._scan(out, final)
+        if consumed:
+            del self._buf[:consumed]
+            self._buf_start += consumed
+        while len(self._chunks) > 1 and self._chunks[1][0] <= self._buf_start:
+            self._chunks.popleft()
+        return out
+
+    # -- framing -----------------------------------------------------------------------
+
+    def _scan(self, out: list[Received], final: bool) -> int:
+        """Decode every complete candidate in the buffer; return bytes consumed.
+
+        An incomplete candidate is waited for, unless the stream has ended (``final``) or
+        a verified frame starts inside it: then it cannot be a frame (a real frame's
+        payload would have to contain a whole frame whose CRC matches by chance, p ≈ 2⁻¹⁶),
+        so its marker is dropped; frames behind a junk marker are not held back.
+        """
+        buf = self._buf
+        n = len(buf)
+        i = 0
+        truncated_seen = False
+        while i < n:
+            match = _MAGIC_RE.search(buf, i)
+            if match is None:
+                self._counters["junk_bytes"] += n - i
+                return n
+            j = match.start()
+            if j > i:
+                self._counters["junk_bytes"] += j - i
+                i = j
+            flen = frame_length(buf, i)
+            if flen is not None and flen < 0:
+                self._reject_byte("bad_data")
+                i += 1
+                continue
+            if flen is None or n - i < flen:
+                if final:
+                    # Only the first incomplete candidate counts as a truncated frame;
+                    # markers inside it are just junk bytes.
+                    if truncated_seen:
+                        self._counters["junk_bytes"] += 1
+                    else:
+                        self._reject_byte("truncated")
+                        truncated_seen = True
+                elif self._verified_frame_after(i):
+                    self._reject_byte("bad_data")
+                else:
+                    return i
+                i += 1
+                continue
+            if self._try_frame(buf[i : i + flen], self._buf_start + i, out):
+                i += flen
+            else:
+                i += 1
+        return i
+
+    def _verified_frame_after(self, i: int) -> bool:
+        """True if a complete frame with a good CRC starts after ``buf[i]``."""
+        buf = self._buf
+        n = len(buf)
+        for match in _MAGIC_RE.finditer(buf, i + 1):
+            k = match.start()
+            flen = frame_length(buf, k)
+            if flen is not None and 0 < flen <= n - k and frame_crc_ok(buf[k : k + flen]):
+                return True
+        return False
+
+    def _reject_byte(self, kind: str) -> None:
+        self._counters[kind] += 1
+        self._counters["junk_bytes"] += 1
+
+    def _recv_time_at(self, offset: int) -> float | None:
+        chunks = self._chunks
+        while len(chunks) > 1 and chunks[1][0] <= offset:
+            chunks.popleft()
+        return chunks[0][1] if chunks else None
+
+    def _try_frame(self, frame: bytearray, offset: int, out: list[Received]) -> bool:
+        """Verify and decode one candidate. True if the frame was verified (its bytes are
+        consumed), False if only its start marker is to be dropped."""
+        crc = frame_crc_ok(frame)
+        if crc is None:
+            self._reject_byte("unknown_msgid")
+            return False
+        if not crc:
+            self._reject_byte("bad_crc")
+            return False
+        signed = frame[0] == MAGIC_V2 and bool(frame[2] & _IFLAG_SIGNED)
+        if not self._signature_ok(frame, signed):
+            return True  # the frame is intact (CRC good): consume it, counted as rejected
+        try:
+            msg = self._mav.decode(frame)
+        except Exception:  # pymavlink raises MAVError, struct.error, ...: never escape
+            self._reject_byte("bad_data")
+            return False
+        self._accept(msg, _msgid_of(frame), offset, out)
+        return True
+
+    def _signature_ok(self, frame: bytearray, signed: bool) -> bool:
+        c = self._counters
+        if signed:
+            c["signed"] += 1
+        if self._key is None:
+            if signed:
+                c["signed_no_key"] += 1
+            return True
+        if not signed:
+            if self._accept_unsigned:
+                return True
+            c["unsigned_rejected"] += 1
+            return False
+        digest = hashlib.sha256(self._key + bytes(frame[:-6])).digest()[:6]
+        link_id = frame[-13]
+        timestamp = int.from_bytes(frame[-12:-6], "little")
+        stream = (link_id, frame[5], frame[6])
+        if digest != bytes(frame[-6:]) or timestamp <= self._sig_timestamps.get(stream, -1):
+            c["bad_signature"] += 1
+            return False
+        self._sig_timestamps[stream] = timestamp
+        return True
+
+    # -- records -----------------------------------------------------------------------
+
+    def _accept(self, msg: Any, msgid: int, offset: int, out: list[Received]) -> None:
+        c = self._counters
+        c["frames_ok"] += 1
+        name = msg.get_type()
+        self._msg_counts[name] = self._msg_counts.get(name, 0) + 1
+        header = msg.get_header()
+        sysid, compid, seq = int(header.srcSystem), int(header.srcComponent), int(header.seq)
+        self._track_seq((sysid, compid), seq)
+        convert = _CONVERTERS.get(msgid)
+        if convert is None:
+            c["unsupported_type"] += 1
+            return
+        try:
+            record = convert(msg)
+        except _Reject as r:
+            c[r.kind] += 1
+            return
+        except Exception:  # a field pymavlink decoded but of an unexpected type
+            c["nan_field"] += 1
+            return
+        record = self._unwrap_time(record, key=(sysid, compid))
+        out.append(Received(record, sysid, compid, seq, self._recv_time_at(offset)))
+
+    def _unwrap_time(self, record: Record, key: tuple[int, int]) -> Record:
+        """SERVO_OUTPUT_RAW.time_usec is a uint32 (wraps every 71.6 min): unwrap it to the
+        64-bit boot time closest to the sender's latest boot time from other messages."""
+        t = getattr(record, "time_boot_us", None)
+        if t is None:
+            return record
+        if isinstance(record, ActuatorOutputs) and record.source == "SERVO_OUTPUT_RAW":
+            ref = self._last_boot_us.get(key)
+            if ref is not None:
+                k = round((ref - t) / _WRAP32_US)
+                t_full = t + max(k, 0) * _WRAP32_US
+                if t_full != t:
+                    record = replace(record, time_boot_us=t_full)
+            return record
+        self._last_boot_us[key] = t
+        return record
+
+    def _track_seq(self, key: tuple[int, int], seq: int) -> None:
+        tracker = self._seq.get(key)
+        if tracker is None:
+            self._seq[key] = _SeqTracker(seq)
+            return
+        for kind, delta in tracker.update(seq).items():
+            self._counters[kind] += delta
+
+
+class _SeqTracker:
+    """Sequence accounting for one sender (sysid, compid).
+
+    A forward gap of g (1..127) counts g ``lost`` and remembers the missing numbers; one
+    of those arriving later is ``reordered`` and no longer lost; any other number at most
+    127 behind the newest is a ``duplicate``. Three such "behind" frames in a row mean the
+    sender restarted its numbering (reboot, new link): the three are un-counted, the
+    tracker restarts there, and ``seq_reset`` is counted.
+    """
+
+    _RESYNC_AFTER = 3
+
+    def __init__(self, seq: int) -> None:
+        self.last = seq
+        self.missing: set[int] = set()
+        self.streak: list[dict[str, int]] = []
+
+    def _restart(self, seq: int) -> None:
+        self.last = seq
+        self.missing = set()
+        self.streak = []
+
+    def update(self, seq: int) -> dict[str, int]:
+        gap = (seq - self.last - 1) % 256  # frames missing between the newest and this one
+        if gap < 128:
+            self.streak = []
+            self.last = seq
+            if gap:
+                self.missing.update((seq - 1 - k) % 256 for k in range(gap))
+            if self.missing:
+                self.missing = {m for m in self.missing if 0 < (seq - m) % 256 < 128}
+            return {"lost": gap} if gap else {}
+        if seq in self.missing:
+            self.missing.discard(seq)
+            delta = {"reordered": 1, "lost": -1}
+        else:
+            delta = {"duplicate": 1}
+        self.streak.append(delta)
+        if len(self.streak) < self._RESYNC_AFTER:
+            return delta
+        undo: dict[str, int] = {"seq_reset": 1}
+        for d in self.streak[:-1]:
+            for kind, v in d.items():
+                undo[kind] = undo.get(kind, 0) - v
+        self._restart(seq)
+        return undo

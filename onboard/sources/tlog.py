@@ -1,0 +1,189 @@
+"""Replay of MAVLink telemetry logs (``.tlog``, as written by MAVProxy, QGroundControl,
+Mission Planner and pymavlink).
+
+A tlog is a sequence of records ``[8-byte big-endian receive time, µs since the Unix
+epoch][one MAVLink frame]``. This reader splits the records (it needs only the start
+marker and length byte of each frame) and feeds each frame, with its receive time, to the
+same sans-I/O :class:`~onboard.mavlink.decode.Decoder` the live link uses, so both paths
+give the same records. The file is read in chunks; nothing is loaded whole.
+
+When the record structure breaks (a corrupted length byte, bytes missing), the reader
+searches for the next position that looks like a record (a start marker after a
+timestamp within a day of the last good one, and a frame whose CRC verifies) and counts
+the bytes it skipped; the skipped bytes are still fed to the decoder (stamped with the
+last good receive time), which counts them by kind and recovers any whole frame in them.
+A truncated last record is counted, not fatal.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+from onboard.errors import LogError
+from onboard.mavlink.decode import MAGIC_V1, MAGIC_V2, Decoder, frame_crc_ok, frame_length
+from onboard.records import Received
+
+_TS_LEN = 8
+_MAX_TS_STEP_US = 86_400 * 1_000_000  # resync: a record within a day of the last good one
+_CHUNK = 1 << 20
+_MAGIC_RE = re.compile(b"[\xfd\xfe]")
+
+TLOG_COUNTER_KEYS: tuple[str, ...] = (
+    "tlog_records",
+    "tlog_resync",
+    "tlog_skipped_bytes",
+    "tlog_truncated_tail",
+    "tlog_time_backwards",
+)
+
+
+class TlogReader:
+    """Iterable over the records of one tlog. ``counters`` holds the decoder's counters
+    (see :mod:`onboard.mavlink.decode`) plus ``tlog_*`` ones; ``msg_counts`` the verified
+    frames by message name. Both are complete once iteration has finished."""
+
+    def __init__(self, path: str | os.PathLike[str], *, chunk_size: int = _CHUNK) -> None:
+        self.path = Path(path)
+        self._chunk_size = max(int(chunk_size), 64)
+        _check_file(self.path)
+        self._decoder = Decoder()
+        self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
+        if not self._has_a_frame():
+            raise LogError(f"{self.path}: not a MAVLink telemetry log (no valid MAVLink frame in it)")
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return {**self._decoder.counters, **self._tlog}
+
+    @property
+    def msg_counts(self) -> dict[str, int]:
+        return self._decoder.msg_counts
+
+    def __iter__(self) -> Iterator[Received]:
+        self._decoder = Decoder()
+        self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
+        yield from self._records(self._decoder, self._tlog)
+
+    def _has_a_frame(self) -> bool:
+        scratch = Decoder()
+        for _ in self._records(scratch, dict.fromkeys(TLOG_COUNTER_KEYS, 0), stop_early=True):
+            return True
+        return scratch.counters["frames_ok"] > 0
+
+    def _records(
+        self, decoder: Decoder, counts: dict[str, int], stop_early: bool = False
+    ) -> Iterator[Received]:
+        buf = bytearray()
+        pos = 0
+        skipped = 0  # bytes skipped since the last good record
+        last_ts: int | None = None
+        try:
+            f = self.path.open("rb")
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot read: {exc.strerror}") from None
+        with f:
+            eof = False
+            while not eof:
+                chunk = f.read(self._chunk_size)
+                eof = not chunk
+                buf += chunk
+                while True:
+                    step = _next_record(buf, pos, last_ts, eof, skipped > 0)
+                    if isinstance(step, int):
+                        yield from decoder.feed(buf[pos:step], _seconds(last_ts))
+                        skipped += step - pos
+                        pos = step
+                        break
+                    start, flen, ts = step
+                    if start > pos or skipped:
+                        # The bytes between records go to the decoder too, which counts
+                        # (or recovers) what is in them.
+                        yield from decoder.feed(buf[pos:start], _seconds(last_ts))
+                        skipped += start - pos
+                        counts["tlog_resync"] += 1
+                        counts["tlog_skipped_bytes"] += skipped
+                        skipped = 0
+                    counts["tlog_records"] += 1
+                    if last_ts is not None and ts < last_ts:
+                        counts["tlog_time_backwards"] += 1
+                    last_ts = ts
+                    pos = start + _TS_LEN + flen
+                    got = decoder.feed(buf[start + _TS_LEN : pos], ts * 1e-6)
+                    yield from got
+                    if stop_early and decoder.counters["frames_ok"] > 0:
+                        return
+                if pos:
+                    del buf[:pos]
+                    pos = 0
+            if buf:
+                counts["tlog_truncated_tail"] += 1
+                yield from decoder.feed(buf, _seconds(last_ts))
+            counts["tlog_skipped_bytes"] += skipped + len(buf)
+            yield from decoder.close()
+
+
+def read_tlog(path: str | os.PathLike[str]) -> TlogReader:
+    """Open a tlog for replay. Raises :class:`~onboard.errors.LogError` (one line) for a
+    missing, unreadable or empty file, or one with no valid MAVLink frame in it."""
+    return TlogReader(path)
+
+
+def _seconds(ts_us: int | None) -> float | None:
+    return None if ts_us is None else ts_us * 1e-6
+
+
+def _check_file(path: Path) -> None:
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise LogError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror}") from None
+    if path.is_dir():
+        raise LogError(f"{path}: is a directory, not a telemetry log")
+    if size == 0:
+        raise LogError(f"{path}: empty file")
+
+
+def _plausible(buf: bytearray, p: int, last_ts: int | None) -> bool:
+    """A record may start at ``p``: a start marker after the timestamp, and a timestamp
+    within a day of the last good one (any timestamp when there is none yet)."""
+    if buf[p + _TS_LEN] not in (MAGIC_V1, MAGIC_V2):
+        return False
+    if last_ts is None:
+        return True
+    ts = int.from_bytes(buf[p : p + _TS_LEN], "big")
+    return abs(ts - last_ts) <= _MAX_TS_STEP_US
+
+
+def _next_record(
+    buf: bytearray, pos: int, last_ts: int | None, eof: bool, resync: bool
+) -> tuple[int, int, int] | int:
+    """Find the next complete record at or after ``pos``. The timestamp is checked
+    against ``last_ts`` except at ``pos`` itself when not ``resync`` (the structure is
+    trusted while it holds).
+
+    Returns (record start, frame length, timestamp µs), or, when more data is needed (or
+    at ``eof`` nothing complete is left), the position to resume from: the bytes before it
+    cannot start a record.
+    """
+    n = len(buf)
+    p = pos
+    while p + _TS_LEN + 3 <= n:
+        if _plausible(buf, p, last_ts if (resync or p != pos) else None):
+            flen = frame_length(buf, p + _TS_LEN)
+            if flen is not None and flen > 0:
+                end = p + _TS_LEN + flen
+                if end <= n:
+                    if frame_crc_ok(buf[p + _TS_LEN : end]) is not False:
+                        return p, flen, int.from_bytes(buf[p : p + _TS_LEN], "big")
+                elif not eof:
+                    return p
+        match = _MAGIC_RE.search(buf, p + _TS_LEN + 1)
+        if match is None:
+            return max(pos, n - _TS_LEN - 2)
+        p = match.start() - _TS_LEN
+    return max(pos, p if p < n else n)
