@@ -1,0 +1,116 @@
+"""One entry point: synthesize an H-infinity filter gain and verify it independently."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+
+from offline_synth.errors import ConfigError, SynthesisError
+from offline_synth.hinf.lmi import synthesize_lmi
+from offline_synth.hinf.problem import FilterProblem
+from offline_synth.hinf.result import HinfResult, RouteSolution
+from offline_synth.hinf.riccati import synthesize_riccati
+from offline_synth.hinf.verify import hinf_norm
+
+VERIFY_REL_TOL = 1e-3  # achieved norm may exceed gamma by this much (solver tolerances)
+
+Method = Literal["riccati", "lmi"]
+
+
+def synthesize(
+    problem: FilterProblem,
+    method: Method = "riccati",
+    gamma_factor: float = 1.2,
+    q_reg: float = 1e-3,
+    eps_reg: float = 1e-2,
+    *,
+    q_mode: str = "axis",
+    rel_tol: float = 1e-4,
+    lmi_delta: float = 1e-6,
+    lmi_regularize: bool = False,
+    lmi_max_states: int = 100,
+    lmi_objective: str = "max_margin",
+    balance: bool = True,
+) -> HinfResult:
+    """An observer gain K with A - K C stable and ||T_z~eta||_inf <= gamma (Eq. (44)-(47)).
+
+    method "riccati": gamma-iteration (riccati.py) on the problem regularized by q_reg (process
+    noise; q_mode "axis" = only on the near-imaginary-axis modes, the default because its cost
+    in gamma is far smaller; "all" = q I on every state, the prototype's choice) and eps_reg
+    (sensor noise on noise-free channels), to rel_tol on gamma*.
+    method "lmi": Eq. (49)-(50) with cvxpy + Clarabel (lmi.py), strictness margin lmi_delta;
+    q_reg/eps_reg are applied only with lmi_regularize=True; lmi_objective picks the gain at the
+    operating gamma ("max_margin" default, or "min_gain").
+    The gain is returned at gamma = gamma_factor * gamma* (default 1.2; at gamma* the gains
+    grow without bound). Then the achieved norm of the *unregularized* error system is computed
+    by verify.hinf_norm; SynthesisError if A - K C is unstable or the norm exceeds
+    gamma (1 + 1e-3).
+    """
+    if not (math.isfinite(gamma_factor) and gamma_factor >= 1.0):
+        raise ConfigError(f"H-inf: gamma_factor must be >= 1, got {gamma_factor}")
+    route: RouteSolution
+    if method == "riccati":
+        route = synthesize_riccati(
+            problem,
+            gamma_factor,
+            q_reg=q_reg,
+            eps_reg=eps_reg,
+            rel_tol=rel_tol,
+            balance=balance,
+            q_mode=q_mode,
+        )
+    elif method == "lmi":
+        route = synthesize_lmi(
+            problem,
+            gamma_factor,
+            delta=lmi_delta,
+            balance=balance,
+            regularize=lmi_regularize,
+            q_reg=q_reg,
+            eps_reg=eps_reg,
+            max_states=lmi_max_states,
+            objective=lmi_objective,
+            q_mode=q_mode,
+        )
+    else:
+        raise ConfigError(f"H-inf: unknown method {method!r} (use 'riccati' or 'lmi')")
+    return verified_result(problem, route, gamma_factor)
+
+
+def verified_result(
+    problem: FilterProblem, route: RouteSolution, gamma_factor: float
+) -> HinfResult:
+    """HinfResult from a route's output after the independent check of its bound."""
+    if not np.all(np.isfinite(route.K)):
+        raise SynthesisError(f"H-inf {route.method}: gain has non-finite entries")
+    hint = "; the gain at gamma* is ill-conditioned, use gamma_factor > 1" if gamma_factor == 1.0 \
+        else ""
+    err = problem.error_system(route.K)
+    abscissa = err.spectral_abscissa
+    if abscissa >= 0.0:
+        raise SynthesisError(
+            f"H-inf {route.method}: A - K C is not stable (max Re eig {abscissa:.3g} 1/s){hint}"
+        )
+    achieved = hinf_norm(err.A_e, err.B_e, err.C_e).norm
+    if not achieved <= route.gamma * (1.0 + VERIFY_REL_TOL):
+        raise SynthesisError(
+            f"H-inf {route.method}: verified norm {achieved:.6g} exceeds the bound "
+            f"gamma={route.gamma:.6g}{hint}"
+        )
+    return HinfResult(
+        K=route.K,
+        gamma=route.gamma,
+        gamma_opt=route.gamma_opt,
+        gamma_factor=gamma_factor,
+        method=route.method,
+        solver_status=route.solver_status,
+        solve_time_s=route.solve_time_s,
+        residual=route.residual,
+        spectral_abscissa=abscissa,
+        hinf_norm_verified=achieved,
+        regularization=route.regularization,
+        iterations=route.iterations,
+        diagnostics=route.diagnostics,
+    )
