@@ -13,3 +13,7 @@ class ScenarioError(SitlError):
 
 class ParameterDrawError(SitlError):
     """No trimmable parameter draw found within the allowed number of redraws."""
+
+
+class OutputError(SitlError):
+    """An output (tlog, truth CSV, UDP socket) cannot be opened or written."""
