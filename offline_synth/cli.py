@@ -44,7 +44,130 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--airframe", metavar="FILE", help="airframe TOML (default: built-in MTD)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(handler=_cmd_linearize)
+    _add_synth(sub)
     return parser
+
+
+def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "synth",
+        help="synthesize a nominal or gPC H-infinity gain and write the gain file",
+        description="Build the uncertain augmented model (Eq. 19-28), project it by Galerkin "
+        "(Eq. 36-41), synthesize the H-infinity filter gain (Eq. 42-50), discretize it at the "
+        "runtime rate (exact ZOH) and write one gain file for `python -m onboard`.",
+    )
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--nominal", action="store_true", help="no uncertainty (the nominal filter)")
+    which.add_argument(
+        "--uncertain",
+        nargs="+",
+        metavar="ROW,COL",
+        help="uncertain A entries, 1-based (default: 7,7 9,7 11,7 as in the paper)",
+    )
+    which.add_argument(
+        "--uncertain-params",
+        metavar="NAMES",
+        help="uncertain Table 5 coefficients, comma separated (e.g. CX0,CZ0,Cm0), or 'all'",
+    )
+    p.add_argument("--order", type=int, default=2, help="gPC order p (default 2)")
+    p.add_argument(
+        "--family",
+        default="hermite",
+        choices=("hermite", "legendre"),
+        help="basis family: hermite (Gaussian) or legendre (uniform)",
+    )
+    p.add_argument("--rate", type=float, default=50.0, help="runtime filter rate in Hz (default 50)")
+    p.add_argument(
+        "--method",
+        default="riccati",
+        choices=("riccati", "lmi"),
+        help="riccati (gamma-iteration, fast) or lmi (Eq. 49, cvxpy + Clarabel)",
+    )
+    p.add_argument(
+        "--formulation",
+        default="blockwise",
+        choices=("exact", "eps", "blockwise"),
+        help="how noise enters the Galerkin system (see README; default blockwise)",
+    )
+    p.add_argument("--eps", type=float, default=1e-2, help="noise weight of the eps formulation")
+    p.add_argument(
+        "--gamma-factor",
+        type=float,
+        default=1.2,
+        help="operate at this multiple of the optimal gamma (default 1.2)",
+    )
+    p.add_argument(
+        "--cutoff", type=float, default=None, help="mean-wind low-pass cutoff in Hz (default 0.05)"
+    )
+    p.add_argument("--airframe", metavar="FILE", help="airframe TOML (default: built-in MTD)")
+    p.add_argument("--out", required=True, metavar="FILE", help="gain file to write (.npz)")
+    p.set_defaults(handler=_cmd_synth)
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    import dataclasses
+    import os
+
+    import numpy as np
+
+    from offline_synth.airframe import load_airframe
+    from offline_synth.augment import AugmentConfig
+    from offline_synth.errors import ConfigError
+    from offline_synth.linearize import linearize
+    from offline_synth.synth import SynthConfig, synthesize_gain
+    from offline_synth.uncertainty import all_uncertain_params, parse_entries, parse_params
+    from onboard.errors import OnboardError
+    from onboard.gain_file import write_gain_file
+
+    af = load_airframe(args.airframe)
+    lin = linearize(af)
+    aug = AugmentConfig()
+    if args.cutoff is not None:
+        aug = dataclasses.replace(aug, lowpass_cutoff_hz=args.cutoff)
+    base = dict(
+        order=args.order,
+        family=args.family,
+        rate_hz=args.rate,
+        method=args.method,
+        formulation=args.formulation,
+        eps=args.eps,
+        gamma_factor=args.gamma_factor,
+        augment=aug,
+    )
+    if args.nominal:
+        cfg = SynthConfig(uncertain_kind="none", **base)  # type: ignore[arg-type]
+    elif args.uncertain_params:
+        names = (
+            all_uncertain_params(lin)
+            if args.uncertain_params.strip() == "all"
+            else parse_params(args.uncertain_params)
+        )
+        cfg = SynthConfig(uncertain_kind="params", params=tuple(names), **base)  # type: ignore[arg-type]
+    elif args.uncertain:
+        cfg = SynthConfig(uncertain_kind="entries", entries=tuple(parse_entries(args.uncertain)), **base)  # type: ignore[arg-type]
+    else:
+        cfg = SynthConfig(uncertain_kind="entries", **base)  # type: ignore[arg-type]
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    if not os.path.isdir(out_dir) or not os.access(out_dir, os.W_OK):
+        raise ConfigError(f"cannot write {args.out}: {out_dir} is not a writable directory")
+    outcome = synthesize_gain(af, cfg, lin)
+    try:
+        write_gain_file(args.out, outcome.gain)
+    except OnboardError as exc:
+        raise ConfigError(str(exc)) from None
+    r = outcome.result
+    labels = ", ".join(outcome.design.model.labels) or "none"
+    print(
+        f"gain {args.out}: {outcome.design.problem.n_states} states "
+        f"(N_p = {outcome.design.basis.n_terms}, uncertain: {labels})\n"
+        f"  method {r.method}, status {r.solver_status}, gamma* = {r.gamma_opt:.6g}, "
+        f"operating gamma = {r.gamma:.6g} ({cfg.gamma_factor:g} gamma*)\n"
+        f"  verified ||T||inf = {r.hinf_norm_verified:.6g}, "
+        f"max Re eig(A-KC) = {r.spectral_abscissa:.4g} 1/s, "
+        f"||K|| = {float(np.linalg.norm(r.K, 2)):.4g}\n"
+        f"  rate {cfg.rate_hz:g} Hz, time {outcome.elapsed_s:.2f} s, file {os.path.getsize(args.out)} bytes"
+    )
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

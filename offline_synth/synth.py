@@ -1,0 +1,227 @@
+"""The synthesis pipeline: airframe -> A(xi) -> augmented -> Galerkin -> H-infinity -> gain file.
+
+`build_design` makes every intermediate object (kept for the studies and the tests);
+`synthesize_gain` runs the H-infinity synthesis on it, discretizes at the runtime rate and
+returns a `GainFile` (onboard.gain_file, the one contract with the runtime) with its evidence.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+
+import numpy as np
+
+from offline_synth.airframe import Airframe
+from offline_synth.augment import (
+    MEASUREMENT_NAMES,
+    MEASUREMENT_UNITS,
+    ZETA_NAMES,
+    AugmentConfig,
+    AugmentedSystem,
+    augment,
+)
+from offline_synth.discretize import DiscreteObserver, discretize_observer
+from offline_synth.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
+from offline_synth.errors import ConfigError
+from offline_synth.gpc import Basis, GalerkinSystem, galerkin_system, make_basis
+from offline_synth.gpc_filter import FORMULATIONS, hinf_problem
+from offline_synth.hinf import FilterProblem, HinfResult, synthesize
+from offline_synth.linearize import Linearization, linearize
+from offline_synth.uncertainty import (
+    PAPER_ENTRIES,
+    UncertainModel,
+    entries_model,
+    nominal_model,
+    params_model,
+)
+from onboard.gain_file import GainFile, GainMeta
+
+METHODS = ("riccati", "lmi")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Everything that defines a gain. Defaults: the paper's gPC case with the Riccati route."""
+
+    uncertain_kind: str = "entries"  # "none" (nominal) | "entries" | "params"
+    entries: tuple[tuple[int, int], ...] = PAPER_ENTRIES
+    params: tuple[str, ...] = ()
+    order: int = 2
+    family: str = "hermite"
+    rate_hz: float = 50.0
+    method: str = "riccati"
+    formulation: str = "blockwise"
+    eps: float = 1e-2
+    gamma_factor: float = 1.2
+    q_reg: float = 1e-3
+    eps_reg: float = 1e-2
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def validate(self) -> None:
+        if self.uncertain_kind not in ("none", "entries", "params"):
+            raise ConfigError(f"unknown uncertain set kind {self.uncertain_kind!r}")
+        if self.method not in METHODS:
+            raise ConfigError(f"unknown method {self.method!r} ({', '.join(METHODS)})")
+        if self.formulation not in FORMULATIONS:
+            raise ConfigError(f"unknown formulation {self.formulation!r} ({', '.join(FORMULATIONS)})")
+        if not (isinstance(self.order, int) and 0 <= self.order <= 6):
+            raise ConfigError(f"order must be an integer 0..6, got {self.order!r}")
+        if not self.gamma_factor >= 1.0:
+            raise ConfigError(f"gamma factor must be >= 1, got {self.gamma_factor!r}")
+        self.augment.validate()
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "uncertain_kind": self.uncertain_kind,
+            "entries": [list(e) for e in self.entries],
+            "params": list(self.params),
+            "order": self.order,
+            "family": self.family,
+            "rate_hz": self.rate_hz,
+            "method": self.method,
+            "formulation": self.formulation,
+            "eps": self.eps,
+            "gamma_factor": self.gamma_factor,
+            "q_reg": self.q_reg,
+            "eps_reg": self.eps_reg,
+            "augment": self.augment.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class Design:
+    """The problem before synthesis: every intermediate, for analysis and tests."""
+
+    config: SynthConfig
+    lin: Linearization
+    model: UncertainModel
+    aug: AugmentedSystem  # at xi = 0 (the nominal augmented system)
+    basis: Basis
+    galerkin: GalerkinSystem
+    problem: FilterProblem
+
+    @property
+    def n_y(self) -> int:
+        return int(self.aug.C.shape[0])
+
+    @property
+    def block_size(self) -> int:
+        return int(self.aug.A.shape[0])
+
+
+@dataclass(frozen=True)
+class SynthOutcome:
+    design: Design
+    result: HinfResult
+    observer: DiscreteObserver
+    gain: GainFile
+    elapsed_s: float
+
+
+def uncertain_model(lin: Linearization, cfg: SynthConfig) -> UncertainModel:
+    if cfg.uncertain_kind == "none":
+        return nominal_model(lin)
+    if cfg.uncertain_kind == "entries":
+        return entries_model(lin, cfg.entries, cfg.family)
+    return params_model(lin, cfg.params, cfg.family)
+
+
+def _augment_term(M: np.ndarray, rows_extra: int, cols_extra: int) -> np.ndarray:
+    """An uncertain term of A or B, padded with zero rows/cols for the (certain) zeta states."""
+    out = np.zeros((M.shape[0] + rows_extra, M.shape[1] + cols_extra))
+    out[: M.shape[0], : M.shape[1]] = M
+    return out
+
+
+def build_design(af: Airframe, cfg: SynthConfig, lin: Linearization | None = None) -> Design:
+    """Eq. (27)-(41): the uncertain augmented system and its Galerkin projection."""
+    cfg.validate()
+    lin = linearize(af) if lin is None else lin
+    model = uncertain_model(lin, cfg)
+    if any(np.any(P != 0) for P in model.Pi_list):  # pragma: no cover - not for this model
+        raise ConfigError("uncertain Pi is not supported (G would be uncertain)")
+    aug = augment(model.A0, model.B0, model.Pi0, cfg.augment)
+    basis = make_basis(model.n_xi, cfg.order if model.n_xi else 0, cfg.family)
+    A_list = [_augment_term(Ak, 3, 3) for Ak in model.A_list]
+    B_list = [_augment_term(Bk, 3, 0) for Bk in model.B_list]
+    gs = galerkin_system(basis, aug.A, A_list, aug.B, B_list, aug.G, aug.C, aug.F, aug.L)
+    problem = hinf_problem(gs, aug.C.shape[0], cfg.formulation, cfg.eps)
+    return Design(cfg, lin, model, aug, basis, gs, problem)
+
+
+def _version() -> str:
+    try:
+        return metadata.version("windgpc")
+    except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare tree
+        return "0+unknown"
+
+
+def wind_map(design: Design) -> np.ndarray:
+    """Z_map: state -> gPC coefficients of the mean wind, coefficient-major (Eq. 41c, C_w = I)."""
+    block = np.zeros((3, design.block_size))
+    block[:, list(design.aug.wind_state_indices)] = np.eye(3)
+    return np.kron(np.eye(design.basis.n_terms), block)
+
+
+def synthesize_gain(af: Airframe, cfg: SynthConfig, lin: Linearization | None = None) -> SynthOutcome:
+    """Run the whole pipeline and return the gain file contents with the synthesis evidence."""
+    t0 = time.perf_counter()
+    design = build_design(af, cfg, lin)
+    result = synthesize(
+        design.problem,
+        method=cfg.method,  # type: ignore[arg-type]  # validated in SynthConfig
+        gamma_factor=cfg.gamma_factor,
+        q_reg=cfg.q_reg,
+        eps_reg=cfg.eps_reg,
+    )
+    gs = design.galerkin
+    obs = discretize_observer(gs.A, gs.B, gs.C, result.K, design.n_y, cfg.rate_hz)
+    model = design.model
+    meta = GainMeta(
+        airframe_name=af.name,
+        airframe_sha256=af.sha256,
+        trim_airspeed_mps=design.lin.trim.airspeed_mps,
+        trim_rho_kgpm3=design.lin.trim.rho_kg_m3,
+        heading_convention="track frame: x along the current straight segment, z down",
+        state_names=(*STATE_NAMES, *ZETA_NAMES),
+        state_units=(*STATE_UNITS, "m/s", "m/s", "m/s"),
+        input_names=INPUT_NAMES,
+        input_units=INPUT_UNITS,
+        measurement_names=MEASUREMENT_NAMES,
+        measurement_units=MEASUREMENT_UNITS,
+        actuator_mapping=af.actuators.to_dict(),
+        uncertain_set=model.labels,
+        basis_family=cfg.family if model.n_xi else "none",
+        order=design.basis.order if model.n_xi else 0,
+        rate_hz=cfg.rate_hz,
+        gamma=result.gamma,
+        gamma_opt=result.gamma_opt,
+        method=result.method,
+        formulation=cfg.formulation if model.n_xi else "nominal",
+        regularization=dict(result.regularization),
+        block_size=design.block_size,
+        wind_state_indices=design.aug.wind_state_indices,
+        windgpc_version=_version(),
+    )
+    multi = design.basis.multi_indices
+    gain = GainFile(
+        Phi=obs.Phi,
+        Gamma_u=obs.Gamma_u,
+        Gamma_y=obs.Gamma_y,
+        Z_map=wind_map(design),
+        norms=design.basis.norms,
+        multi_indices=multi,
+        x_trim=design.lin.trim.x,
+        u_trim=design.lin.trim.u,
+        meta=meta,
+        extra={
+            "synth_config": cfg.to_dict(),
+            "hinf": result.to_metadata(),
+            "trim": design.lin.trim.to_dict(),
+            "uncertain_model": model.to_dict(),
+            "observer_spectral_radius": obs.spectral_radius,
+        },
+    )
+    return SynthOutcome(design, result, obs, gain, time.perf_counter() - t0)

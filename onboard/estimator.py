@@ -1,0 +1,400 @@
+"""The estimator core, without I/O: typed records in, one EstimateRow per filter step out.
+
+Alignment (issue #5 item 2):
+- each stream (attitude, position, actuators, body rates) keeps its newest sample; its time
+  (autopilot `time_boot_us`) must strictly increase: duplicates and reordered samples are
+  counted and dropped; a backwards jump of more than `reboot_jump_s` is an autopilot reboot:
+  the filter, the segment and every stream are reset;
+- the filter steps at the gain file's fixed rate on the autopilot's clock: step k is at
+  t_k = k / rate; a step is taken once any stream's time has reached t_k, using the newest
+  sample of each stream; a stream whose newest sample is older than `stale_periods` of its
+  own nominal period makes the step invalid (the filter does not step on stale data);
+- a gap longer than `max_gap_s` in every stream skips the missing steps (counted) instead of
+  writing thousands of invalid rows.
+Frames and validity: see `onboard.frames`. Each valid step: x+ = Phi x + Gamma_u du + Gamma_y dy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.filter import WindFilter
+from onboard.frames import (
+    EnvelopeConfig,
+    Segment,
+    envelope_violation,
+    measurement_perturbation,
+    start_segment,
+)
+from onboard.gain_file import GainFile
+from onboard.records import (
+    ActuatorOutputs,
+    Attitude,
+    BodyRates,
+    Heartbeat,
+    PositionNed,
+    Received,
+    VehicleStatus,
+    VfrHud,
+)
+from onboard.sinks.base import EstimateRow
+
+MAV_TYPE_FIXED_WING = 1
+#: MAV_TYPEs whose airframe has fixed wings (fixed wing, VTOL variants).
+_FIXED_WING_TYPES = {1, 19, 20, 21, 22, 23, 24, 25}
+_NAN3 = np.full(3, math.nan)
+_ZERO33 = np.zeros((3, 3))
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    stale_periods: float = 4.0  # a stream is stale after this many of its nominal periods
+    nominal_period_s: dict[str, float] = field(
+        default_factory=lambda: {"attitude": 0.01, "position": 1 / 30, "actuators": 0.1}
+    )
+    min_stale_s: float = 0.1  # never call a stream stale sooner than this
+    max_stale_s: float = 1.5  # a slow stream (low telemetry rate) is never trusted longer
+    reboot_jump_s: float = 1.0
+    max_gap_s: float = 5.0
+    input_trim_tau_s: float | None = 30.0  # None: perturb inputs about the model's trim
+    gate_tau_s: float = 1.0  # time constant of the low-passed bank / yaw rate used for gating
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+
+
+@dataclass
+class Counters:
+    records: int = 0
+    duplicates: int = 0
+    reordered: int = 0
+    reboots: int = 0
+    steps: int = 0
+    valid_steps: int = 0
+    skipped_steps: int = 0
+    segments: int = 0
+    bad_values: int = 0
+    invalid_reasons: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, object]:
+        return dict(self.__dict__)
+
+
+class _Stream:
+    __slots__ = ("dt_ema", "last_t", "sample")
+
+    def __init__(self) -> None:
+        self.last_t: float | None = None
+        self.sample: object | None = None
+        self.dt_ema: float | None = None  # measured period (EMA of sample intervals)
+
+
+class Estimator:
+    """Feed `Received` records; get the EstimateRows of the steps they complete."""
+
+    def __init__(self, gain: GainFile, cfg: EstimatorConfig | None = None) -> None:
+        self.gain = gain
+        self.cfg = cfg or EstimatorConfig()
+        self.filter = WindFilter(gain)
+        self.period_s = 1.0 / gain.meta.rate_hz
+        self.v_trim = gain.meta.trim_airspeed_mps
+        self.theta_trim = float(gain.x_trim[4])
+        self.u_trim = np.array(gain.u_trim, dtype=float)
+        self.amap = dict(gain.meta.actuator_mapping)
+        self.counters = Counters()
+        self.t_origin_s: float | None = None  # first sample: rows are timed from here
+        self._streams = {k: _Stream() for k in ("attitude", "position", "actuators", "rates")}
+        self._next_k: int | None = None
+        self._offset_s = 0.0  # run time = boot time + offset (changes at each reboot)
+        self._resume_run_s: float | None = None
+        self._segment: Segment | None = None
+        self._straight_since: float | None = None
+        self._was_valid = False
+        self._vehicle_ok: bool | None = None  # None: unknown (no heartbeat / status yet)
+        self._airspeed: float | None = None
+        self._act_key: tuple[str, int] | None = None
+        self._gate: list[float] | None = None  # low-passed [bank, yaw rate] for gating
+        self._u_ref: np.ndarray | None = None  # running input trim (see _input_reference)
+        self._u_ref_t0 = 0.0
+        self._dy = np.zeros(9)
+        self._du = np.zeros(4)
+        self._stale_s = {
+            k: max(self.cfg.min_stale_s, self.cfg.stale_periods * p)
+            for k, p in self.cfg.nominal_period_s.items()
+        }
+
+    # ------------------------------------------------------------------ input records
+    def feed(self, item: Received) -> list[EstimateRow]:
+        rec = item.record
+        self.counters.records += 1
+        if isinstance(rec, Heartbeat):
+            if rec.compid == 1 or self._vehicle_ok is None:
+                self._vehicle_ok = rec.mav_type in _FIXED_WING_TYPES
+            return []
+        if isinstance(rec, VehicleStatus):
+            if rec.fixed_wing is not None:
+                self._vehicle_ok = bool(rec.fixed_wing) and not bool(rec.in_transition)
+            return []
+        if isinstance(rec, VfrHud):
+            self._airspeed = rec.airspeed_mps if math.isfinite(rec.airspeed_mps) else None
+            return []
+        key = self._stream_of(rec)
+        if key is None:
+            return []
+        if isinstance(rec, ActuatorOutputs) and not self._accept_actuators(rec):
+            return []
+        t_us = getattr(rec, "time_boot_us", None)
+        if not isinstance(t_us, int):
+            self.counters.bad_values += 1
+            return []
+        t = t_us * 1e-6
+        stream = self._streams[key]
+        rows: list[EstimateRow] = []
+        if stream.last_t is not None and t <= stream.last_t:
+            if stream.last_t - t > self.cfg.reboot_jump_s:
+                self._reboot()
+            elif t == stream.last_t:
+                self.counters.duplicates += 1
+                return []
+            else:
+                self.counters.reordered += 1
+                return []
+        if self.t_origin_s is None:
+            self.t_origin_s = t
+        if self._resume_run_s is not None:  # first sample after a reboot: keep run time monotonic
+            self._offset_s = self._resume_run_s - t
+            self._resume_run_s = None
+        rows.extend(self._flush_to(t))
+        if stream.last_t is not None:
+            dt = t - stream.last_t
+            stream.dt_ema = dt if stream.dt_ema is None else 0.95 * stream.dt_ema + 0.05 * dt
+        stream.last_t = t
+        stream.sample = rec
+        return rows
+
+    def feed_many(self, items: Iterable[Received]) -> list[EstimateRow]:
+        out: list[EstimateRow] = []
+        for it in items:
+            out.extend(self.feed(it))
+        return out
+
+    def _accept_actuators(self, rec: ActuatorOutputs) -> bool:
+        """Use one actuator stream: the first (source, port) that drives any output.
+
+        A log may carry several (PX4 actuator_outputs instances, servos and motors topics;
+        MAVLink SERVO_OUTPUT_RAW ports 0 and 1); mixing them would step on unrelated data.
+        """
+        key = (rec.source, rec.port)
+        if self._act_key is None:
+            if not any(math.isfinite(v) and v != 0.0 for v in rec.outputs):
+                return False
+            self._act_key = key
+        return key == self._act_key
+
+    @staticmethod
+    def _stream_of(rec: object) -> str | None:
+        if isinstance(rec, Attitude):
+            return "attitude"
+        if isinstance(rec, PositionNed):
+            return "position"
+        if isinstance(rec, ActuatorOutputs):
+            return "actuators"
+        if isinstance(rec, BodyRates):
+            return "rates"
+        return None
+
+    def _reboot(self) -> None:
+        self.counters.reboots += 1
+        last = max((s.last_t for s in self._streams.values() if s.last_t is not None), default=0.0)
+        self._resume_run_s = last + self._offset_s + self.period_s
+        for s in self._streams.values():
+            s.last_t, s.sample = None, None
+        self.filter.reset()
+        self._gate = None
+        self._segment = None
+        self._straight_since = None
+        self._was_valid = False
+        self._next_k = None
+
+    # ------------------------------------------------------------------ stepping
+    def _flush_to(self, t: float) -> list[EstimateRow]:
+        """Take every step t_k <= t that has not been taken."""
+        if self._next_k is None:
+            self._next_k = math.ceil(t / self.period_s - 1e-9)
+        rows = []
+        last_k = math.floor(t / self.period_s + 1e-9)
+        if (last_k - self._next_k) * self.period_s > self.cfg.max_gap_s:
+            skip = last_k - self._next_k
+            self.counters.skipped_steps += skip
+            self._next_k = last_k
+        while self._next_k <= last_k:
+            rows.append(self._step(self._next_k * self.period_s))
+            self._next_k += 1
+        return rows
+
+    def _stale_limit(self, key: str, s: _Stream) -> float:
+        """stale_periods of the stream's period: nominal, or measured when slower (capped)."""
+        measured = self.cfg.stale_periods * (s.dt_ema or 0.0)
+        return min(max(self._stale_s[key], measured), self.cfg.max_stale_s)
+
+    def _invalid(self, t: float, reason: str) -> EstimateRow:
+        self.counters.invalid_reasons[reason.split(":")[0]] = (
+            self.counters.invalid_reasons.get(reason.split(":")[0], 0) + 1
+        )
+        self._was_valid = False
+        self._straight_since = (
+            None if reason.startswith(("turn", "out of", "heading")) else (self._straight_since)
+        )
+        return EstimateRow(
+            time_s=self._row_time(t), valid=False, wind_ned_mps=_NAN3, var_ned_m2ps2=_NAN3,
+            cov_ned=np.full((3, 3), math.nan), reason=reason,
+            parametric=not self.gain.is_nominal, time_usec=round(t * 1e6),
+        )  # fmt: skip
+
+    def _row_time(self, t: float) -> float:
+        return t + self._offset_s - (self.t_origin_s or 0.0)
+
+    def _step(self, t: float) -> EstimateRow:
+        self.counters.steps += 1
+        if self._vehicle_ok is False:
+            return self._invalid(t, "vehicle is not in fixed-wing flight")
+        for key in ("attitude", "position", "actuators"):
+            s = self._streams[key]
+            if s.sample is None:
+                return self._invalid(t, f"no data yet: {key}")
+            assert s.last_t is not None
+            if t - s.last_t > self._stale_limit(key, s):
+                return self._invalid(t, f"stale: {key} ({t - s.last_t:.2f} s old)")
+        att = self._streams["attitude"].sample
+        pos = self._streams["position"].sample
+        act = self._streams["actuators"].sample
+        assert isinstance(att, Attitude) and isinstance(pos, PositionNed)
+        assert isinstance(act, ActuatorOutputs)
+        pqr = self._rates(att)
+        if pqr is None:
+            return self._invalid(t, "no body rates")
+        u = self._inputs(act)
+        if u is None:
+            return self._invalid(t, "actuator outputs do not cover the mapped channels")
+        X = np.array([pos.x_m, pos.y_m, pos.z_m])
+        speed = self._airspeed if self._airspeed is not None else math.hypot(pos.vx_mps, pos.vy_mps)
+        # Gate on bank and yaw rate low-passed over `gate_tau_s`: turbulence makes them flicker
+        # past the limits for a moment; a turn holds them there.
+        a = min(1.0, self.period_s / self.cfg.gate_tau_s)
+        if self._gate is None:
+            self._gate = [att.roll_rad, pqr[2]]
+        else:
+            self._gate[0] += a * (att.roll_rad - self._gate[0])
+            self._gate[1] += a * (pqr[2] - self._gate[1])
+        why = envelope_violation(
+            self._gate[0], att.pitch_rad, att.yaw_rad, self._gate[1], speed, self.theta_trim, self.v_trim,
+            self.cfg.envelope, self._segment if self._was_valid else None,
+        )  # fmt: skip
+        if why:
+            return self._invalid(t, why)
+        if not self._was_valid:
+            # Straight again: wait settle_s, then start a new segment (DESIGN.md: reset the
+            # rigid-body perturbation states, carry the wind states across, rotated).
+            if self._straight_since is None:
+                self._straight_since = t
+            if t - self._straight_since < self.cfg.envelope.settle_s - 1e-9:
+                return self._invalid(t, "settling: straight flight not yet held")
+            self._new_segment(t, att.yaw_rad, X)
+        assert self._segment is not None
+        seg = self._segment
+        dy = measurement_perturbation(
+            seg, t, X, att.roll_rad, att.pitch_rad, att.yaw_rad, pqr, self.theta_trim, self.v_trim,
+            self._dy,
+        )  # fmt: skip
+        np.subtract(u, self._input_reference(t, u), out=self._du)
+        if not (np.isfinite(dy).all() and np.isfinite(self._du).all()):
+            self.counters.bad_values += 1
+            return self._invalid(t, "non-finite measurement")
+        est = self.filter.step(self._du, dy)
+        R = seg.R_ned_from_track
+        wind = R @ est.wind_track_mps
+        cov = R @ est.cov_track_m2ps2 @ R.T
+        self.counters.valid_steps += 1
+        return EstimateRow(
+            time_s=self._row_time(t), valid=True, wind_ned_mps=wind, var_ned_m2ps2=np.diag(cov),
+            cov_ned=cov, reason="", parametric=est.parametric, position_ned_m=X,
+            time_usec=round(t * 1e6),
+        )  # fmt: skip
+
+    def _input_reference(self, t: float, u: np.ndarray) -> np.ndarray:
+        """The input trim the perturbations are taken about.
+
+        With `input_trim_tau_s` None: the model's trim u_trim. Otherwise the running mean of the
+        actuator commands in valid flight (a cumulative mean for the first tau seconds, then an
+        exponential one): the actual aircraft's trim throttle and elevator differ from the
+        model's whenever its coefficients do (Table 5), and the model reads a throttle offset of
+        0.1 as a 4 m/s airspeed change (A(7,7) is only -0.2 1/s), i.e. as wind. Referencing the
+        inputs to their own mean removes that bias at the price of assuming that the aircraft
+        holds its trim airspeed on average (an airspeed-holding autopilot does).
+        """
+        tau = self.cfg.input_trim_tau_s
+        if tau is None:
+            return self.u_trim
+        if self._u_ref is None:
+            self._u_ref = np.array(u, dtype=float)
+            self._u_ref_t0 = t
+            return self._u_ref
+        a = self.period_s / min(tau, max(self.period_s, t - self._u_ref_t0))
+        self._u_ref += min(a, 1.0) * (u - self._u_ref)
+        return self._u_ref
+
+    def _new_segment(self, t: float, psi: float, X: np.ndarray) -> None:
+        old = self._segment
+        new = start_segment(t, psi, X)
+        if old is not None:
+            # Carry the wind states: rotate every coefficient's zeta from the old track frame
+            # into the new one (the wind is a vector; only its components change).
+            Rrel = new.R_ned_from_track.T @ old.R_ned_from_track
+            x = np.array(self.filter.state, dtype=float)
+            bs = self.gain.meta.block_size
+            idx = list(self.gain.meta.wind_state_indices)
+            for j in range(self.gain.n_p):
+                sl = [j * bs + i for i in idx]
+                x[sl] = Rrel @ x[sl]
+            self.filter.reset(x)
+        self.filter.reset_rigid_body()
+        self._segment = new
+        self._was_valid = True
+        self.counters.segments += 1
+
+    def _rates(self, att: Attitude) -> tuple[float, float, float] | None:
+        r = self._streams["rates"].sample
+        if isinstance(r, BodyRates) and att.rollspeed_radps is None:
+            return (r.p_radps, r.q_radps, r.r_radps)
+        if att.rollspeed_radps is None or att.pitchspeed_radps is None or att.yawspeed_radps is None:
+            return None
+        return (att.rollspeed_radps, att.pitchspeed_radps, att.yawspeed_radps)
+
+    def _inputs(self, act: ActuatorOutputs) -> np.ndarray | None:
+        """Actuator outputs -> u = [dT, da, de, dr] with the gain file's mapping."""
+        m = self.amap
+        out = act.outputs
+        chans = [*m["aileron"], *m["elevator"], *m["rudder"], *m["throttle"]]
+        if max(chans) > len(out):
+            return None
+        pmin, pmax, pc = m["pwm_min_us"], m["pwm_max_us"], m["pwm_center_us"]
+        smax = m["surface_max_rad"]
+
+        def mean(ch: list[int]) -> float:
+            return sum(out[c - 1] for c in ch) / len(ch)
+
+        if act.normalized:  # surfaces -1..1, motors 0..1 (PX4 actuator_servos / _motors)
+            thr = mean(m["throttle"])
+            surf = [mean(m[k]) * smax * m[f"{k}_sign"] for k in ("aileron", "elevator", "rudder")]
+        else:
+            half = 0.5 * (pmax - pmin)
+            thr = (mean(m["throttle"]) - pmin) / (pmax - pmin)
+            surf = [
+                (mean(m[k]) - pc) / half * smax * m[f"{k}_sign"] for k in ("aileron", "elevator", "rudder")
+            ]
+        return np.array([thr, surf[0], surf[1], surf[2]])
+
+    def summary(self) -> dict[str, object]:
+        return self.counters.as_dict()
