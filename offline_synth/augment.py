@@ -42,6 +42,10 @@ class AugmentConfig:
     noise_attitude_rad: float = 2e-3
     noise_rate_radps: float = 5e-3
     wind_output_weight: float = 1.0
+    # Beyond the paper: process noise on the air-relative velocity (m/s^2 per unit eta). Real
+    # gusts change v_r (the -R_BI w_dot term Assumption 1 drops); without this the filter can
+    # only explain an airspeed change it did not predict as wind.
+    airspeed_disturbance_mps2: float = 0.3
     state_output_weights: dict[int, float] = field(default_factory=dict)  # 0-based state -> weight
 
     def validate(self) -> None:
@@ -50,6 +54,8 @@ class AugmentConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be a positive number, got {v!r}")
+        if not (math.isfinite(self.airspeed_disturbance_mps2) and self.airspeed_disturbance_mps2 >= 0):
+            raise ConfigError("airspeed_disturbance_mps2 must be >= 0")
         for k, w in self.state_output_weights.items():
             if not 0 <= k < 12 or not w > 0:
                 raise ConfigError(f"state_output_weights: bad entry {k}: {w}")
@@ -62,6 +68,7 @@ class AugmentConfig:
             "noise_attitude_rad": self.noise_attitude_rad,
             "noise_rate_radps": self.noise_rate_radps,
             "wind_output_weight": self.wind_output_weight,
+            "airspeed_disturbance_mps2": self.airspeed_disturbance_mps2,
             "state_output_weights": {str(k): v for k, v in self.state_output_weights.items()},
         }
 
@@ -111,6 +118,11 @@ def augment(A: np.ndarray, B: np.ndarray, Pi: np.ndarray, cfg: AugmentConfig) ->
     gw = cfg.gust_weight_mps
     G = np.block([[gw * Pi, np.zeros((n, ny))], [gw * Bw, np.zeros((3, ny))]])  # Eq. (21a)
     F = np.hstack([np.zeros((ny, 3)), noise_matrix(cfg)])  # Eq. (21b)
+    if cfg.airspeed_disturbance_mps2 > 0:  # extra exogenous inputs on u_r, v_r, w_r
+        Gv = np.zeros((n + 3, 3))
+        Gv[6:9, :] = cfg.airspeed_disturbance_mps2 * np.eye(3)
+        G = np.hstack([G, Gv])
+        F = np.hstack([F, np.zeros((ny, 3))])
     rows = []
     for k, w in sorted(cfg.state_output_weights.items()):
         r = np.zeros(n + 3)

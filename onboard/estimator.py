@@ -60,7 +60,8 @@ class EstimatorConfig:
     max_stale_s: float = 1.5  # a slow stream (low telemetry rate) is never trusted longer
     reboot_jump_s: float = 1.0
     max_gap_s: float = 5.0
-    input_trim_tau_s: float | None = 30.0  # None: perturb inputs about the model's trim
+    input_trim_tau_s: float | None = 30.0  # None: perturb about the model's trim (see _trim_reference)
+    adapt_pitch_trim: bool = True
     gate_tau_s: float = 1.0  # time constant of the low-passed bank / yaw rate used for gating
     envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
 
@@ -116,7 +117,8 @@ class Estimator:
         self._airspeed: float | None = None
         self._act_key: tuple[str, int] | None = None
         self._gate: list[float] | None = None  # low-passed [bank, yaw rate] for gating
-        self._u_ref: np.ndarray | None = None  # running input trim (see _input_reference)
+        self._u_ref: np.ndarray | None = None  # running [u, theta] trim (see _trim_reference)
+        self._ref_buf = np.zeros(5)
         self._u_ref_t0 = 0.0
         self._dy = np.zeros(9)
         self._du = np.zeros(4)
@@ -304,11 +306,12 @@ class Estimator:
             self._new_segment(t, att.yaw_rad, X)
         assert self._segment is not None
         seg = self._segment
+        u_ref, theta_ref = self._trim_reference(t, u, att.pitch_rad)
         dy = measurement_perturbation(
-            seg, t, X, att.roll_rad, att.pitch_rad, att.yaw_rad, pqr, self.theta_trim, self.v_trim,
+            seg, t, X, att.roll_rad, att.pitch_rad, att.yaw_rad, pqr, theta_ref, self.v_trim,
             self._dy,
         )  # fmt: skip
-        np.subtract(u, self._input_reference(t, u), out=self._du)
+        np.subtract(u, u_ref, out=self._du)
         if not (np.isfinite(dy).all() and np.isfinite(self._du).all()):
             self.counters.bad_values += 1
             return self._invalid(t, "non-finite measurement")
@@ -323,27 +326,34 @@ class Estimator:
             time_usec=round(t * 1e6),
         )  # fmt: skip
 
-    def _input_reference(self, t: float, u: np.ndarray) -> np.ndarray:
-        """The input trim the perturbations are taken about.
+    def _trim_reference(self, t: float, u: np.ndarray, theta: float) -> tuple[np.ndarray, float]:
+        """The input and pitch trim that the perturbations are taken about.
 
-        With `input_trim_tau_s` None: the model's trim u_trim. Otherwise the running mean of the
-        actuator commands in valid flight (a cumulative mean for the first tau seconds, then an
-        exponential one): the actual aircraft's trim throttle and elevator differ from the
-        model's whenever its coefficients do (Table 5), and the model reads a throttle offset of
-        0.1 as a 4 m/s airspeed change (A(7,7) is only -0.2 1/s), i.e. as wind. Referencing the
-        inputs to their own mean removes that bias at the price of assuming that the aircraft
-        holds its trim airspeed on average (an airspeed-holding autopilot does).
+        With `input_trim_tau_s` None: the model's trim (u_trim, theta_trim). Otherwise the
+        running mean, in valid flight, of the actuator commands and (with `adapt_pitch_trim`) of
+        the pitch angle: a cumulative mean for the first tau seconds, then an exponential one.
+        Why: the real aircraft's trim throttle, elevator and angle of attack differ from the
+        model's whenever its coefficients do (Table 5). The model reads a throttle offset of 0.1
+        as a 4 m/s airspeed change (A(7,7) is only -0.2 1/s) and a pitch offset of 5 mrad as a
+        0.25 m/s one (through g), i.e. as wind. Referencing to their own means removes those
+        biases, at the price of assuming the aircraft holds its trim airspeed and altitude on
+        average (an airspeed- and altitude-holding autopilot does): the *mean* vertical wind is
+        then not observable, only its variations.
         """
         tau = self.cfg.input_trim_tau_s
         if tau is None:
-            return self.u_trim
+            return self.u_trim, self.theta_trim
+        r = self._ref_buf
+        r[:4] = u
+        r[4] = theta
         if self._u_ref is None:
-            self._u_ref = np.array(u, dtype=float)
+            self._u_ref = r.copy()
             self._u_ref_t0 = t
-            return self._u_ref
-        a = self.period_s / min(tau, max(self.period_s, t - self._u_ref_t0))
-        self._u_ref += min(a, 1.0) * (u - self._u_ref)
-        return self._u_ref
+        else:
+            a = self.period_s / min(tau, max(self.period_s, t - self._u_ref_t0))
+            self._u_ref += min(a, 1.0) * (r - self._u_ref)
+        theta_ref = float(self._u_ref[4]) if self.cfg.adapt_pitch_trim else self.theta_trim
+        return self._u_ref[:4], theta_ref
 
     def _new_segment(self, t: float, psi: float, X: np.ndarray) -> None:
         old = self._segment
@@ -397,4 +407,5 @@ class Estimator:
         return np.array([thr, surf[0], surf[1], surf[2]])
 
     def summary(self) -> dict[str, object]:
-        return self.counters.as_dict()
+        """Counters, plus the autopilot time (s since boot) of the first sample: row time 0."""
+        return {**self.counters.as_dict(), "first_sample_boot_s": self.t_origin_s}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import sys
@@ -105,6 +106,8 @@ def _add_flight_options(p: argparse.ArgumentParser, *, duration: float) -> None:
         help="local address of the UDP socket (default 127.0.0.1, any free port)",
     )
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="with --realtime: pace at X times real time (e.g. 10 for a quick live demo)")
     p.add_argument("--turbulence", default="moderate", help=", ".join(TURBULENCE_LEVELS))
     p.add_argument(
         "--wind",
@@ -135,8 +138,18 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fly", help="fly a scenario; write tlog / truth, stream UDP")
     _add_flight_options(f, duration=300.0)
     f.add_argument("--json", action="store_true", help="print the summary as JSON")
-    d = sub.add_parser("demo", help="fly `passes` and print a summary (the estimator hooks in)")
-    _add_flight_options(d, duration=120.0)
+    d = sub.add_parser(
+        "demo",
+        help="end-to-end demo: sitl streams live over UDP loopback into `python -m onboard run`",
+        description="Fly the paper's passes (Table 5 draw, moderate turbulence, wind 3,-2,0 m/s) "
+        "paced at --speed x real time, streaming MAVLink over UDP loopback into the onboard "
+        "runtime, then print the wind error against the truth, rows written and rates seen.",
+    )
+    _add_flight_options(d, duration=240.0)
+    from sitl.demo import add_demo_arguments
+
+    add_demo_arguments(d)
+    d.set_defaults(params="sampled", wind=(3.0, -2.0, 0.0), speed=8.0)
     return parser
 
 
@@ -147,6 +160,8 @@ def config_from_args(a: argparse.Namespace) -> FlightConfig:
         raise SitlError(f"unknown turbulence {a.turbulence!r} (choose from {', '.join(TURBULENCE_LEVELS)})")
     if a.params not in PARAM_MODES:
         raise SitlError(f"--params must be nominal or sampled, got {a.params!r}")
+    if not (a.speed > 0 and math.isfinite(a.speed)):
+        raise SitlError(f"--speed must be > 0, got {a.speed:g}")
     if not a.duration > 0:
         raise SitlError(f"--duration must be > 0 s, got {a.duration:g}")
     _writable(a.tlog, "tlog")
@@ -169,6 +184,7 @@ def config_from_args(a: argparse.Namespace) -> FlightConfig:
         udp_target=a.udp,
         udp_bind=a.udp_bind,
         realtime=a.realtime,
+        speed=a.speed,
     )
 
 

@@ -1,47 +1,123 @@
-"""`python -m sitl demo`: fly `passes` and print what the truth says.
+"""`python -m sitl demo`: the end-to-end demo (README's main job).
 
-The lead wires the onboard estimator in here later; until then this flies the scenario
-(default 120 s) with the given options and prints the flight summary and the mean of the
-true low-passed wind over the straight passes (the quantity an estimate will be compared with).
+1. starts the onboard runtime as a separate process, live on UDP loopback:
+   `python -m onboard run --connect udpin:127.0.0.1:PORT --out ... --jsonl ... --rerun wind.rrd`;
+2. flies the paper's `passes` scenario in sitl (nonlinear MTD, coefficients drawn from Table 5,
+   Dryden turbulence) streaming PX4-like MAVLink to that port, paced at `--speed` x real time,
+   writing the tlog and the truth;
+3. stops the runtime (SIGTERM: rows flushed, summary written) and prints the wind error
+   against the truth, the rows written and the message rates the runtime saw.
+Everything lands in `--out-dir` (default out/demo).
 """
 
 from __future__ import annotations
 
-import argparse
-import csv
-import tempfile
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from sitl.cli import config_from_args
+from sitl.errors import SitlError
 from sitl.scenario import fly
+from sitl.score import read_estimates, read_truth, score
 
 
-def run_demo(args: argparse.Namespace) -> int:
-    """Fly the configured scenario (to a temporary truth CSV unless --truth is given)."""
-    with tempfile.TemporaryDirectory(prefix="sitl-demo-") as tmp:
-        if args.truth is None:
-            args.truth = str(Path(tmp) / "truth.csv")
-        cfg = config_from_args(args)
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_listening(proc: subprocess.Popen[bytes], port: int, timeout_s: float) -> None:
+    """Wait until the runtime has bound its UDP port (or exited)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SitlError(f"the onboard runtime exited early with status {proc.returncode}")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return  # taken: the runtime holds it
+        time.sleep(0.05)
+    raise SitlError("the onboard runtime did not start listening in time")
+
+
+def run_demo(args) -> int:  # type: ignore[no-untyped-def]
+    out = Path(args.out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SitlError(f"cannot create {out}: {exc.strerror}") from None
+    args.tlog = args.tlog or str(out / "flight.tlog")
+    args.truth = args.truth or str(out / "truth.csv")
+    port = _free_udp_port()
+    cfg = replace(config_from_args(args), udp_target=("127.0.0.1", port), realtime=True,
+                  speed=args.speed)  # fmt: skip
+    est_csv, est_jsonl = out / "estimates.csv", out / "estimates.jsonl"
+    rrd, summary_json = out / "wind.rrd", out / "summary.json"
+    cmd = [
+        sys.executable, "-m", "onboard", "run", "--connect", f"udpin:127.0.0.1:{port}",
+        "--out", str(est_csv), "--jsonl", str(est_jsonl), "--rerun", str(rrd),
+        "--summary-json", str(summary_json),
+    ]  # fmt: skip
+    if args.gain:
+        cmd += ["--gain", args.gain]
+    print(f"demo: starting the onboard runtime: {' '.join(cmd[1:])}", flush=True)
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE)
+    try:
+        _wait_listening(proc, port, 30.0)
+        print(
+            f"demo: flying {cfg.scenario} for {cfg.duration_s:.0f} s at {cfg.speed:g}x real time, "
+            f"params {cfg.params} (seed {cfg.seed}), turbulence {cfg.turbulence}, "
+            f"wind {','.join(f'{v:g}' for v in cfg.wind_ned_mps)} m/s NED",
+            flush=True,
+        )
         s = fly(cfg)
-        with open(cfg.truth_path or args.truth, newline="") as f:
-            rows = [r for r in csv.DictReader(f) if r["segment_kind"] == "straight"]
-        print(
-            f"demo: flew {s.scenario} {s.duration_s:.0f} s at {s.speedup:.1f}x real time, "
-            f"{sum(s.messages_sent.values())} MAVLink messages, theta draws {s.draws}"
-        )
-        if rows:
-            lp = np.array([[float(r[f"wind_lowpass_{c}_mps"]) for c in "ned"] for r in rows])
-            tot = np.array([[float(r[f"wind_total_{c}_mps"]) for c in "ned"] for r in rows])
-            print(
-                "demo: true wind on the passes (NED, m/s): low-passed mean "
-                + ", ".join(f"{v:+.2f}" for v in lp.mean(axis=0))
-                + "; total std "
-                + ", ".join(f"{v:.2f}" for v in tot.std(axis=0))
-            )
-        print(
-            f"demo: cross-track on straights rms {s.rms_cross_track_straight_m:.2f} m, "
-            f"max {s.max_abs_cross_track_straight_m:.2f} m"
-        )
+        time.sleep(1.0)  # let the runtime drain its socket
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        try:
+            _, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+    if proc.returncode != 0:
+        sys.stderr.write(err.decode(errors="replace"))
+        raise SitlError(f"the onboard runtime exited with status {proc.returncode}")
+    summary = json.loads(summary_json.read_text()) if summary_json.exists() else {}
+    first = summary.get("estimator", {}).get("first_sample_boot_s") or 0.0
+    sc = score(read_estimates(est_csv), read_truth(cfg.truth_path or args.truth), float(first))
+    rates = summary.get("rates_hz", {})
+    print(f"demo: sitl ran at {s.speedup:.1f}x real time, theta draws {s.draws}, "
+          f"cross-track on straights rms {s.rms_cross_track_straight_m:.2f} m")  # fmt: skip
+    print(f"demo: {sc.line()}")
+    print(
+        "demo: mean 1-sigma from parameter uncertainty (N, E, D): "
+        + ", ".join(f"{v:.3f}" for v in sc.mean_sigma_ned_mps) + " m/s"
+    )
+    if rates:
+        print("demo: rates seen by the runtime (Hz): "
+              + ", ".join(f"{k} {_rate(v)}" for k, v in sorted(rates.items())))  # fmt: skip
+    print(f"demo: rows written {sc.rows} -> {est_csv}, {est_jsonl}")
+    print(f"demo: open the estimate in rerun: rerun {rrd}")
     return 0
+
+
+def _rate(v: object) -> str:
+    if isinstance(v, dict):
+        v = v.get("mean", v.get("last", next(iter(v.values()), float("nan"))))
+    return f"{float(v):.0f}" if isinstance(v, int | float) else str(v)
+
+
+def add_demo_arguments(p) -> None:  # type: ignore[no-untyped-def]
+    p.add_argument("--out-dir", default=os.path.join("out", "demo"),
+                   help="where the estimates, tlog, truth and .rrd go (default out/demo)")  # fmt: skip
+    p.add_argument("--gain", help="gain file for the runtime (default: the shipped MTD gPC gain)")

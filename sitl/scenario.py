@@ -72,6 +72,7 @@ class FlightConfig:
     udp_target: tuple[str, int] | None = None
     udp_bind: tuple[str, int] = ("127.0.0.1", 0)
     realtime: bool = False
+    speed: float = 1.0  # with realtime: pace at this multiple of the wall clock
     epoch_unix_us: int | None = None  # None: fixed epoch when fast, wall clock when realtime
 
     def validate(self) -> None:
@@ -391,7 +392,7 @@ def _loop(  # type: ignore[no-untyped-def]
         if not all(math.isfinite(v) for v in veh.x) or veh.x[6] <= 1.0:
             raise ScenarioError(f"the aircraft departed controlled flight at t = {t:.2f} s")
         if cfg.realtime:
-            ahead = (t + dt) - (time.perf_counter() - wall0)
+            ahead = (t + dt) / cfg.speed - (time.perf_counter() - wall0)
             if ahead > 0.002:
                 time.sleep(ahead)
     wall = time.perf_counter() - wall0

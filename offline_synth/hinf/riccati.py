@@ -128,7 +128,10 @@ def solve_filter_riccati(problem: FilterProblem, gamma: float) -> RiccatiSolutio
     W = problem.C.T @ Rinv @ problem.C - mu * (problem.L.T @ problem.L)
     W = 0.5 * (W + W.T)
     H = np.block([[At.T, -W], [-Qt, -At]])
-    T, Z, sdim = sla.schur(H, output="real", sort="lhp")
+    try:
+        T, Z, sdim = sla.schur(H, output="real", sort="lhp")
+    except (np.linalg.LinAlgError, ValueError):  # LAPACK's reordering fails when eigenvalues sit on the axis
+        return _infeasible(gamma, "Hamiltonian Schur reordering failed (eigenvalues near the axis)")
     lam = _quasi_triangular_eigvals(T)
     gap = float(np.min(np.abs(lam.real))) / max(1.0, float(np.linalg.norm(H, 1)))
     if gap <= _IMAG_AXIS_TOL or sdim != n:
