@@ -8,6 +8,6 @@ import sys
 # still set OPENBLAS_NUM_THREADS themselves for the big cases.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from offline_synth.cli import main  # noqa: E402
+from offline_synth.cli import main
 
 sys.exit(main())

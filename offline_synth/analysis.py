@@ -14,12 +14,14 @@ Inputs u, y are the perturbation sequences the runtime feeds the filter, shape (
 from __future__ import annotations
 
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from offline_synth.discretize import zoh
+from offline_synth.errors import ConfigError, SynthesisError
 from offline_synth.gpc import Basis, galerkin_system, make_basis, unstack, variance
 from offline_synth.synth import Design
 
@@ -47,6 +49,87 @@ class VarianceSeries:
             "rms": [float(x) for x in np.sqrt((v**2).mean(axis=0))],
             "avg": [float(x) for x in v.mean(axis=0)],
         }
+
+
+@dataclass(frozen=True)
+class FlightSequence:
+    """Perturbation sequences a filter is fed (about the trim point, track frame).
+
+    time_s (T,); u (T, 4) inputs [delta_T 1, delta_a/e/r rad]; y (T, 9) measurements
+    [X m, Theta rad, omega rad/s] with noise; wind_ned_mps (T, 3) the true wind perturbation.
+    """
+
+    time_s: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    wind_ned_mps: np.ndarray
+
+
+def _attitude_hold(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """An LQR state feedback u = -K_c x holding attitude, airspeed and rates (a stand-in for
+    the autopilot; positions get a small weight so the Riccati equation is well posed)."""
+    import scipy.linalg as sla
+
+    Q = np.diag([1e-4] * 3 + [10.0, 10.0, 1.0] + [1.0] * 6)
+    R = np.diag([10.0, 100.0, 100.0, 100.0])
+    X = sla.solve_continuous_are(A, B, Q, R)
+    return np.asarray(np.linalg.solve(R, B.T @ X))
+
+
+def synthetic_flight(
+    design: Design, rng: np.random.Generator, duration_s: float = 60.0, rate_hz: float = 50.0
+) -> FlightSequence:
+    """A documented synthetic flight of the nominal linear aircraft (Eq. 16) at `rate_hz`.
+
+    x' = A x + B u + Pi w (exact ZOH), u = -K_c x + u_cmd under an LQR attitude/airspeed hold,
+    u_cmd: elevator doublet +-2 deg at 5-7 s, aileron doublet +-3 deg at 15-19 s, rudder
+    doublet +-2 deg at 25-27 s, throttle step +0.05 from 35 s; wind perturbation (NED, m/s)
+    w = (3 sin(2 pi t / 40), 2 sin(2 pi t / 25 + 1), 0.5 sin(2 pi t / 30)); y = C x + noise
+    with the augmented model's noise weights (seeded). The same sequence drives every analysis
+    so that methods are compared on one input.
+    """
+    A, B, Pi = design.model.A0, design.model.B0, design.model.Pi0
+    dt = 1.0 / rate_hz
+    n_t = round(duration_s * rate_hz)
+    t = np.arange(n_t) * dt
+    Kc = _attitude_hold(A, B)
+    deg = np.pi / 180.0
+    cmd = np.zeros((n_t, B.shape[1]))
+    cmd[:, 2] = 2 * deg * (((t >= 5) & (t < 6)) * 1.0 - ((t >= 6) & (t < 7)))
+    cmd[:, 1] = 3 * deg * (((t >= 15) & (t < 17)) * 1.0 - ((t >= 17) & (t < 19)))
+    cmd[:, 3] = 2 * deg * (((t >= 25) & (t < 26)) * 1.0 - ((t >= 26) & (t < 27)))
+    cmd[:, 0] = 0.05 * (t >= 35)
+    wind = np.stack(
+        [3.0 * np.sin(2 * np.pi * t / 40), 2.0 * np.sin(2 * np.pi * t / 25 + 1.0),
+         0.5 * np.sin(2 * np.pi * t / 30)], axis=1,
+    )  # fmt: skip
+    Phi, Gam = zoh(A - B @ Kc, np.hstack([B, Pi]), dt)
+    x = np.zeros(A.shape[0])
+    xs = np.empty((n_t, A.shape[0]))
+    us = np.empty((n_t, B.shape[1]))
+    for k in range(n_t):
+        us[k] = cmd[k] - Kc @ x
+        xs[k] = x
+        x = Phi @ x + Gam @ np.concatenate([cmd[k], wind[k]])
+    C = design.aug.C[:, : A.shape[0]]
+    noise_std = np.sqrt(np.diag(design.aug.F @ design.aug.F.T))
+    y = xs @ C.T + rng.standard_normal((n_t, C.shape[0])) * noise_std
+    return FlightSequence(t, us, y, wind)
+
+
+def reported_variance(
+    design: Design, K: np.ndarray, u: np.ndarray, y: np.ndarray, rate_hz: float
+) -> VarianceSeries:
+    """The variance a gPC filter (gain K on the design's Galerkin system) reports for itself:
+    run the observer (A - K C, [B, K_0]) on the real u, y (the higher-coefficient measurements
+    are zero) and read Eq. (31) off its wind coefficients."""
+    gs = design.galerkin
+    n_y = design.n_y
+    Phi, Gam = zoh(gs.A - K @ gs.C, np.hstack([gs.B, K[:, :n_y]]), 1.0 / rate_hz)
+    X = _simulate(Phi, Gam, np.hstack([u, y]))
+    coeffs = unstack(X, design.basis)
+    wind = coeffs[:, :, list(design.aug.wind_state_indices)]
+    return VarianceSeries("reported", wind[:, 0, :].copy(), variance(wind, design.basis))
 
 
 def _closed_loop_blocks(design: Design, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -92,15 +175,23 @@ def galerkin_analysis(
     return VarianceSeries("galerkin", wind[:, 0, :].copy(), variance(wind, basis))
 
 
-def _mc_chunk(
-    args: tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray, np.ndarray, float, list[int]],
-):  # type: ignore[no-untyped-def]
-    """Simulate Eq. (55) for a batch of draws at once: x_d[k+1] = Phi_d x_d[k] + Gamma_d v[k]."""
+McJob = tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray, np.ndarray, float, list[int]]
+
+_TIME_BLOCK = 256  # steps of forcing precomputed per GEMM
+_CHUNK_DRAWS = 250  # draws simulated together (measured fastest on this machine)
+
+
+def _mc_chunk(args: McJob) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Simulate Eq. (55) for a batch of draws at once: x_d[k+1] = Phi_d x_d[k] + Gamma_d v[k].
+
+    Returns the per-step sums of w and w^2 over the stable draws, and the stable/unstable counts.
+    The forcing Gamma_d v[k] of a block of steps is one GEMM; the recursion is a batched matmul.
+    """
     Acl0, Bin, terms, xis, inputs, dt, wind_idx = args
-    n = xis.shape[0]
+    n_draws = xis.shape[0]
     T = inputs.shape[0]
     Phis, Gams = [], []
-    for i in range(n):
+    for i in range(n_draws):
         A = Acl0 + sum((x * Tk for x, Tk in zip(xis[i], terms)), np.zeros_like(Acl0))
         if np.max(np.linalg.eigvals(A).real) >= 0.0:
             continue
@@ -111,15 +202,42 @@ def _mc_chunk(
     s1 = np.zeros((T, 3))
     s2 = np.zeros((T, 3))
     if stable:
+        n = Acl0.shape[0]
         P = np.stack(Phis)  # (d, n, n)
-        forcing = np.einsum("dij,tj->tdi", np.stack(Gams), inputs)  # (T, d, n)
-        x = np.zeros((stable, Acl0.shape[0]))
-        for k in range(T):
-            x = np.einsum("dij,dj->di", P, x) + forcing[k]
-            w = x[:, wind_idx]
-            s1[k] = w.sum(axis=0)
-            s2[k] = (w * w).sum(axis=0)
-    return s1, s2, stable, n - stable
+        G_flat = np.stack(Gams).reshape(stable * n, -1)  # (d n, m)
+        x = np.zeros((stable, n, 1))
+        for k0 in range(0, T, _TIME_BLOCK):
+            block = inputs[k0 : k0 + _TIME_BLOCK]
+            forcing = (G_flat @ block.T).reshape(stable, n, block.shape[0])  # (d, n, Tb)
+            for kk in range(block.shape[0]):
+                x = P @ x + forcing[:, :, kk : kk + 1]
+                w = x[:, wind_idx, 0]
+                s1[k0 + kk] = w.sum(axis=0)
+                s2[k0 + kk] = (w * w).sum(axis=0)
+    return s1, s2, stable, n_draws - stable
+
+
+def _draws(family: str, n_samples: int, n_xi: int, rng: np.random.Generator, sampler: str) -> np.ndarray:
+    """Standard variables xi (Gaussian for hermite, uniform on [-1, 1] for legendre).
+
+    sampler "random": i.i.d. draws; "sobol": a scrambled Sobol sequence (seeded from rng) mapped
+    through the inverse CDF, a quasi-Monte Carlo with a smaller error for smooth statistics.
+    """
+    if sampler == "random":
+        if family == "legendre":
+            return rng.uniform(-1.0, 1.0, (n_samples, n_xi))
+        return rng.standard_normal((n_samples, n_xi))
+    if sampler != "sobol":
+        raise ConfigError(f"unknown sampler {sampler!r} (random, sobol)")
+    from scipy.stats import norm, qmc
+
+    seed = int(rng.integers(0, 2**63 - 1))
+    with warnings.catch_warnings():  # balance is best at powers of 2; any n is still valid
+        warnings.filterwarnings("ignore", message=".*balance properties of Sobol")
+        unit = qmc.Sobol(d=n_xi, scramble=True, seed=seed).random(n_samples)
+    if family == "legendre":
+        return 2.0 * unit - 1.0
+    return np.asarray(norm.ppf(np.clip(unit, 1e-16, 1.0 - 1e-16)))
 
 
 def monte_carlo_analysis(
@@ -133,18 +251,24 @@ def monte_carlo_analysis(
     *,
     workers: int | None = None,
     progress: bool = False,
+    sampler: str = "random",
 ) -> VarianceSeries:
-    """Monte Carlo of Eq. (55) over xi (Gaussian or uniform, per the design's family)."""
+    """Monte Carlo of Eq. (55) over xi (Gaussian or uniform, per the design's family).
+
+    workers: processes (default min(cpu count, 8)); 1 runs in this process. sampler: "random"
+    (i.i.d.) or "sobol" (scrambled quasi-Monte Carlo), see `_draws`.
+    """
+    if n_samples < 2:
+        raise ConfigError(f"Monte Carlo needs at least 2 draws, got {n_samples}")
     Acl0, Bin, terms = _closed_loop_blocks(design, K)
     n_xi = len(terms)
-    if design.config.family == "legendre":
-        xis = rng.uniform(-1.0, 1.0, (n_samples, n_xi))
-    else:
-        xis = rng.standard_normal((n_samples, n_xi))
+    xis = _draws(design.config.family, n_samples, n_xi, rng, sampler)
     inputs = np.hstack([u, y])
     wind_idx = list(design.aug.wind_state_indices)
     workers = workers or min(os.cpu_count() or 1, 8)
-    chunks = np.array_split(xis, max(1, min(n_samples, workers * 4)))
+    # chunks of <= _CHUNK_DRAWS draws: the batched (d, n, n) recursion stays in cache
+    n_chunks = max(workers * 2, -(-n_samples // _CHUNK_DRAWS))
+    chunks = np.array_split(xis, min(n_samples, n_chunks))
     jobs = [(Acl0, Bin, terms, c, inputs, 1.0 / rate_hz, wind_idx) for c in chunks if len(c)]
     T = inputs.shape[0]
     s1, s2 = np.zeros((T, 3)), np.zeros((T, 3))
@@ -154,18 +278,25 @@ def monte_carlo_analysis(
         from tqdm import tqdm
 
         bar = tqdm(total=n_samples, desc="Monte Carlo", unit="draw")
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for job, (a, b, st, un) in zip(jobs, pool.map(_mc_chunk, jobs)):
+    pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+    try:
+        results = pool.map(_mc_chunk, jobs) if pool is not None else map(_mc_chunk, jobs)
+        for job, (a, b, st, un) in zip(jobs, results):
             s1 += a
             s2 += b
             n_stable += st
             n_unstable += un
             if bar is not None:
                 bar.update(len(job[3]))
-    if bar is not None:
-        bar.close()
+    finally:
+        if pool is not None:
+            pool.shutdown()
+        if bar is not None:
+            bar.close()
     if n_stable < 2:
-        raise ValueError("fewer than two stable Monte Carlo draws")
+        raise SynthesisError(
+            f"Monte Carlo: only {n_stable} of {n_samples} draws give a stable A(xi) - K C"
+        )
     mean = s1 / n_stable
     var = (s2 - n_stable * mean**2) / (n_stable - 1)
     return VarianceSeries("monte_carlo", mean, var, n_samples, n_unstable)

@@ -10,7 +10,11 @@ Alignment (issue #5 item 2):
   sample of each stream; a stream whose newest sample is older than `stale_periods` of its
   own nominal period makes the step invalid (the filter does not step on stale data);
 - a gap longer than `max_gap_s` in every stream skips the missing steps (counted) instead of
-  writing thousands of invalid rows.
+  writing thousands of invalid rows;
+- an EKF reset (a position sample more than `position_jump_m` from where the previous one's
+  velocity puts it, a yaw step more than `yaw_jump_rad` off the previous body rates, or a change
+  of the quaternion reset counter) makes the step invalid ("EKF reset: ...") and starts a new
+  segment after `settle_s`: rigid-body states reset, wind states carried (the air did not move).
 Frames and validity: see `onboard.frames`. Each valid step: x+ = Phi x + Gamma_u du + Gamma_y dy.
 """
 
@@ -29,11 +33,13 @@ from onboard.frames import (
     envelope_violation,
     measurement_perturbation,
     start_segment,
+    wrap_pi,
 )
 from onboard.gain_file import GainFile
 from onboard.records import (
     ActuatorOutputs,
     Attitude,
+    AttitudeQuaternion,
     BodyRates,
     Heartbeat,
     PositionNed,
@@ -64,6 +70,9 @@ class EstimatorConfig:
     adapt_pitch_trim: bool = True
     gate_tau_s: float = 1.0  # time constant of the low-passed bank / yaw rate used for gating
     envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+    position_jump_m: float = 5.0  # EKF reset: position off its dead-reckoned value by more
+    yaw_jump_rad: float = math.radians(3.0)  # EKF reset: yaw step not explained by the rates
+    jump_check_max_dt_s: float = 0.5  # only between samples closer than this
 
 
 @dataclass
@@ -77,6 +86,7 @@ class Counters:
     skipped_steps: int = 0
     segments: int = 0
     bad_values: int = 0
+    ekf_resets: int = 0
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
@@ -121,6 +131,8 @@ class Estimator:
         self._ref_buf = np.zeros(5)
         self._u_ref_t0 = 0.0
         self._dy = np.zeros(9)
+        self._ekf_reset: str | None = None  # reason of an EKF reset seen since the last step
+        self._quat_reset_counter: int | None = None
         self._du = np.zeros(4)
         self._stale_s = {
             k: max(self.cfg.min_stale_s, self.cfg.stale_periods * p)
@@ -141,6 +153,9 @@ class Estimator:
             return []
         if isinstance(rec, VfrHud):
             self._airspeed = rec.airspeed_mps if math.isfinite(rec.airspeed_mps) else None
+            return []
+        if isinstance(rec, AttitudeQuaternion):
+            self._check_quat_reset(rec)
             return []
         key = self._stream_of(rec)
         if key is None:
@@ -172,9 +187,58 @@ class Estimator:
         if stream.last_t is not None:
             dt = t - stream.last_t
             stream.dt_ema = dt if stream.dt_ema is None else 0.95 * stream.dt_ema + 0.05 * dt
+        if stream.last_t is not None and t - stream.last_t <= self.cfg.jump_check_max_dt_s:
+            self._check_jump(stream.sample, rec, t - stream.last_t)
         stream.last_t = t
         stream.sample = rec
         return rows
+
+    def _note_ekf_reset(self, reason: str) -> None:
+        self.counters.ekf_resets += 1
+        self._ekf_reset = reason
+
+    def _check_quat_reset(self, rec: AttitudeQuaternion) -> None:
+        c = rec.reset_counter
+        if c is None:
+            return
+        if self._quat_reset_counter is not None and c != self._quat_reset_counter:
+            self._note_ekf_reset(f"EKF reset: quaternion reset counter {self._quat_reset_counter} -> {c}")
+        self._quat_reset_counter = c
+
+    def _check_jump(self, prev: object, rec: object, dt: float) -> None:
+        """EKF reset detection between consecutive samples of one stream (dt <= jump_check_max_dt_s).
+
+        Position: the new sample against the previous one moved by the mean of the two
+        velocities over dt (trapezoid dead reckoning; its error is a dt^2/2, under 0.4 m for
+        a = 3 m/s^2, dt = 0.5 s). Yaw: the step against psi_dot = (q sin phi + r cos phi) / cos theta
+        of the two samples' rates (skipped when the attitude carries no rates).
+        """
+        if isinstance(prev, PositionNed) and isinstance(rec, PositionNed):
+            pred = (
+                prev.x_m + 0.5 * (prev.vx_mps + rec.vx_mps) * dt,
+                prev.y_m + 0.5 * (prev.vy_mps + rec.vy_mps) * dt,
+                prev.z_m + 0.5 * (prev.vz_mps + rec.vz_mps) * dt,
+            )
+            err = math.dist(pred, (rec.x_m, rec.y_m, rec.z_m))
+            if err > self.cfg.position_jump_m:
+                self._note_ekf_reset(f"EKF reset: position jumped {err:.1f} m")
+        elif isinstance(prev, Attitude) and isinstance(rec, Attitude):
+            rates = [
+                a for a in (prev, rec) if a.pitchspeed_radps is not None and a.yawspeed_radps is not None
+            ]
+            if len(rates) < 2:
+                return
+            psidot = 0.0
+            for a in rates:
+                assert a.pitchspeed_radps is not None and a.yawspeed_radps is not None
+                c = math.cos(a.pitch_rad)
+                if abs(c) < 0.1:
+                    return
+                q_sin = a.pitchspeed_radps * math.sin(a.roll_rad)
+                psidot += 0.5 * (q_sin + a.yawspeed_radps * math.cos(a.roll_rad)) / c
+            err = abs(wrap_pi(rec.yaw_rad - prev.yaw_rad - psidot * dt))
+            if err > self.cfg.yaw_jump_rad:
+                self._note_ekf_reset(f"EKF reset: yaw jumped {math.degrees(err):.1f} deg")
 
     def feed_many(self, items: Iterable[Received]) -> list[EstimateRow]:
         out: list[EstimateRow] = []
@@ -247,7 +311,7 @@ class Estimator:
         )
         self._was_valid = False
         self._straight_since = (
-            None if reason.startswith(("turn", "out of", "heading")) else (self._straight_since)
+            None if reason.startswith(("turn", "out of", "heading", "EKF reset")) else (self._straight_since)
         )
         return EstimateRow(
             time_s=self._row_time(t), valid=False, wind_ned_mps=_NAN3, var_ned_m2ps2=_NAN3,
@@ -262,6 +326,9 @@ class Estimator:
         self.counters.steps += 1
         if self._vehicle_ok is False:
             return self._invalid(t, "vehicle is not in fixed-wing flight")
+        if self._ekf_reset is not None:
+            reason, self._ekf_reset = self._ekf_reset, None
+            return self._invalid(t, reason)
         for key in ("attitude", "position", "actuators"):
             s = self._streams[key]
             if s.sample is None:

@@ -18,7 +18,8 @@ from pathlib import Path
 
 from offline_synth.errors import WindGpcSynthError
 from sitl.errors import SitlError
-from sitl.scenario import PARAM_MODES, SCENARIOS, FlightConfig, fly
+from sitl.faults import FAULT_HELP, parse_faults
+from sitl.scenario import PARAM_MODES, SCENARIOS, FlightConfig, fly, message_ids
 from sitl.wind import TURBULENCE_LEVELS
 
 # `--wind -3,5,0`: argparse would take "-3,5,0" for an option; a value that looks like a
@@ -128,6 +129,7 @@ def _add_flight_options(p: argparse.ArgumentParser, *, duration: float) -> None:
     )
     p.add_argument("--params", default="nominal", help="nominal | sampled (Table 5 draw)")
     p.add_argument("--airframe", default=None, help="airframe TOML (default: shipped MTD)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]", help=FAULT_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -185,6 +187,7 @@ def config_from_args(a: argparse.Namespace) -> FlightConfig:
         udp_bind=a.udp_bind,
         realtime=a.realtime,
         speed=a.speed,
+        faults=parse_faults(a.fault, message_ids()),
     )
 
 
@@ -201,6 +204,8 @@ def _cmd_fly(a: argparse.Namespace) -> int:
             f"max {s.max_abs_cross_track_straight_m:.2f} m; "
             f"airspeed {s.airspeed_mean_mps:.2f}+-{s.airspeed_std_mps:.2f} m/s"
         )
+        if s.faults:
+            print("faults: " + ", ".join(f"{k} {v}" for k, v in s.faults.items() if v))
         for path in (s.tlog_path, s.truth_path, s.sidecar_path):
             if path:
                 print(f"wrote {path}")

@@ -17,12 +17,16 @@ import math
 import socket
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mav
 
 from offline_synth.airframe import ActuatorMap
 from sitl.errors import OutputError
 from sitl.sensors import Estimate, Home
+
+if TYPE_CHECKING:
+    from sitl.faults import FaultInjector
 
 SYSID = 1
 COMPID = mav.MAV_COMP_ID_AUTOPILOT1
@@ -72,6 +76,7 @@ class MavlinkOut:
         epoch_unix_us: int,
         sinks: Sequence[Sink],
         rates_hz: dict[int, float] | None = None,
+        faults: FaultInjector | None = None,
     ) -> None:
         self.home = home
         self.actuators = actuators
@@ -92,18 +97,30 @@ class MavlinkOut:
         self._last_est: Estimate | None = None
         self._last_out: VehicleOutputs | None = None
         self._encoder_table = self._encoders()
+        self.faults = faults  # sitl.faults: what a faulty link / autopilot does to the output
+
+    def restart(self) -> None:
+        """Autopilot reboot (fault injection): sequence numbers from 0, requested message
+        intervals forgotten, every stream due at once."""
+        self._enc.seq = 0
+        self.interval_us = dict(self.default_interval_us)
+        self._next_due_us = {k: 0 for k in self.interval_us}
 
     # ------------------------------------------------------------------ output
     def _emit(self, msg: mav.MAVLink_message) -> None:
         frame = msg.pack(self._enc)
         self._enc.seq = (self._enc.seq + 1) % 256
         t_unix = self.epoch_unix_us + self._now_us
-        for sink in self.sinks:
-            sink(frame, t_unix)
         mid = msg.get_msgId()
+        frames = [frame] if self.faults is None else self.faults.on_frame(frame, mid)
+        for f in frames:
+            for sink in self.sinks:
+                sink(f, t_unix)
         self.sent[mid] = self.sent.get(mid, 0) + 1
 
     def tick(self, time_boot_us: int, est: Estimate, out: VehicleOutputs) -> None:
+        if self.faults is not None:
+            time_boot_us, est = self.faults.on_tick(self, int(time_boot_us), est)
         self._now_us = int(time_boot_us)
         self._last_est, self._last_out = est, out
         for mid in self._pending:
@@ -268,6 +285,8 @@ class MavlinkOut:
             mid, interval = int(msg.param1), float(msg.param2)
             if mid not in self.interval_us:
                 result = mav.MAV_RESULT_DENIED
+            elif self.faults is not None and self.faults.ignores_rate_requests:
+                pass  # fault "rates-ignored": acknowledged, no effect
             elif interval == 0:
                 self.interval_us[mid] = self.default_interval_us[mid]
             elif interval < 0:

@@ -27,6 +27,7 @@ from offline_synth.errors import TrimError
 from offline_synth.trim import TrimResult, trim
 from sitl.autopilot import Arc, Autopilot, AutopilotGains, Line, Nominal, Path
 from sitl.errors import ParameterDrawError, ScenarioError
+from sitl.faults import FaultInjector, FaultSpec
 from sitl.mavlink_out import MavlinkOut, Sink, UdpLink, VehicleOutputs
 from sitl.sensors import Home, SensorNoise, Sensors
 from sitl.tlog import TlogWriter
@@ -74,6 +75,7 @@ class FlightConfig:
     realtime: bool = False
     speed: float = 1.0  # with realtime: pace at this multiple of the wall clock
     epoch_unix_us: int | None = None  # None: fixed epoch when fast, wall clock when realtime
+    faults: tuple[FaultSpec, ...] = ()  # sitl.faults: injected link / autopilot faults
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -132,6 +134,7 @@ class FlightSummary:
     truth_path: str | None
     sidecar_path: str | None
     udp_local: tuple[str, int] | None
+    faults: dict[str, int] = field(default_factory=dict)  # what the fault injector did
 
 
 # ---------------------------------------------------------------- scenarios
@@ -298,7 +301,12 @@ def fly(
             sinks.append(tlog.write)
         if udp is not None:
             sinks.append(udp.send)
-        out = MavlinkOut(cfg.home, af.actuators, epoch, sinks)
+        injector = None
+        if cfg.faults:
+            # Its own stream (the seed's other streams are unchanged by adding faults).
+            injector = FaultInjector(cfg.faults, np.random.default_rng([cfg.seed, 0xFA17]),
+                                     message_ids())  # fmt: skip
+        out = MavlinkOut(cfg.home, af.actuators, epoch, sinks, faults=injector)
         if on_ready is not None:
             on_ready(udp.local_address if udp else None)
         summary = _loop(cfg, af, tp, veh, ap, wind, sensors, out, truth, udp, path, stop)
@@ -311,6 +319,7 @@ def fly(
             truth_path=cfg.truth_path,
             sidecar_path=sidecar,
             udp_local=udp.local_address if udp else None,
+            faults=dict(injector.counts) if injector is not None else {},
         )
     finally:
         if tlog is not None:
@@ -418,6 +427,15 @@ def _loop(  # type: ignore[no-untyped-def]
         "altitude_mean_m": float(np.mean(alt)),
         "altitude_std_m": float(np.std(alt)),
     }
+
+
+def message_ids() -> dict[str, int]:
+    """MAVLink message name -> id for the streams sitl sends (for fault specs)."""
+    from pymavlink.dialects.v20 import common as mav
+
+    from sitl.mavlink_out import DEFAULT_RATES_HZ
+
+    return {mav.mavlink_map[i].msgname: i for i in DEFAULT_RATES_HZ if i in mav.mavlink_map}
 
 
 def stream_udp(

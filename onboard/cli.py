@@ -1,0 +1,401 @@
+"""Command line of the onboard runtime: ``python -m onboard replay|run``.
+
+Light at startup: only argparse and :mod:`onboard.config` are imported before a command
+runs; numpy, pymavlink, the estimator and the sinks are imported by the command, and
+pyulog / mavsdk / rerun only when the user asks for a ULog, ``--via mavsdk`` or ``--rerun``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any, NoReturn
+
+from onboard.config import VIA_CHOICES, OnboardConfig, load_config, with_overrides
+from onboard.errors import ConnectionError_, GainFileError, LogError, OnboardError
+
+PROG = "python -m onboard"
+SHIPPED_GAIN = "mtd_gpc.npz"
+SHIPPED_NOMINAL_GAIN = "mtd_nominal.npz"
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+
+EXIT_STATUSES = """\
+exit status:
+  0  finished (end of log, --duration, SIGINT/SIGTERM); also a readable log without a
+     usable fixed-wing flight (a warning is printed, every row is invalid with a reason)
+  1  unexpected internal error
+  2  bad command line or config file
+  3  gain file unreadable (missing, truncated, bad checksum, unknown schema)
+  4  input log unreadable (missing, empty, truncated, not a log)
+  5  connection could not be opened, or the link closed (TCP peer gone, device unplugged)
+  6  an output could not be written (disk full, stdout closed)"""
+
+OUTPUTS_HELP = """\
+outputs (any combination; with none, CSV goes to stdout):
+  CSV header: time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason (s since the first
+  sample, m/s NED, m²/s²); JSON lines: the same fields plus cov_ned and parametric.
+  The end-of-run summary (rows, valid rows, message rates, counters, drops) goes to stderr."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2) and negative numbers accepted as values."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gain", metavar="FILE",
+                   help=f"gain file (.npz); default: the shipped MTD gPC gain onboard/data/{SHIPPED_GAIN} "
+                        f"(the nominal filter: onboard/data/{SHIPPED_NOMINAL_GAIN})")
+    p.add_argument("--out", metavar="FILE", help="CSV output file, '-' for stdout")
+    p.add_argument("--jsonl", metavar="FILE", help="JSON-lines output file, '-' for stdout")
+    p.add_argument("--wind-cov", metavar="URL",
+                   help="send MAVLink WIND_COV to udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)")
+    p.add_argument("--wind-cov-sysid", type=int, metavar="N", help="WIND_COV source sysid (default 1)")
+    p.add_argument("--wind-cov-compid", type=int, metavar="N",
+                   help="WIND_COV source compid (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)")
+    p.add_argument("--fsync", action="store_true", default=None,
+                   help="fsync file outputs after every row (slower; survives power loss)")
+    p.add_argument("--config", metavar="FILE",
+                   help="TOML config file with the same settings (flags override it); "
+                        "see deploy/onboard.example.toml")
+    p.add_argument("--summary-json", metavar="FILE", help="also write the summary as JSON to FILE")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    top = _Parser(
+        prog=PROG,
+        description="windgpc onboard runtime: wind mean and variance (NED) from a fixed-wing "
+                    "UAS's attitude, rate, position and actuator streams, live or from a log.",
+        epilog=EXIT_STATUSES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    rp = sub.add_parser(
+        "replay", help="replay a .tlog (MAVLink, PX4 or ArduPilot) or .ulg (PX4 ULog) log",
+        description="Replay a telemetry log through the filter, as fast as it can be read. "
+                    "The log type is found from its first bytes (ULog magic) or extension.",
+        epilog=OUTPUTS_HELP + "\n\n" + EXIT_STATUSES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    rp.add_argument("log", metavar="LOG", help="the .tlog or .ulg file")
+    _add_common(rp)
+    rp.add_argument("--rerun", metavar="TARGET",
+                    help="rerun output: FILE.rrd, spawn (start a viewer on 127.0.0.1), connect, "
+                         "connect=URL, or serve (gRPC server on 127.0.0.1)")
+
+    run = sub.add_parser(
+        "run", help="run live on a MAVLink link (UDP, TCP, serial, or through MAVSDK)",
+        description="Connect to the autopilot, request the attitude, position and actuator "
+                    "streams (SET_MESSAGE_INTERVAL), send a companion HEARTBEAT at 1 Hz, and "
+                    "write an estimate at every filter step until stopped.",
+        epilog="connection URLs:\n"
+               "  udpin:HOST:PORT    listen (HOST defaults to 127.0.0.1; PORT 0 picks a free one)\n"
+               "  udpout:HOST:PORT   send to HOST:PORT first (HEARTBEAT), then receive\n"
+               "  tcp:HOST:PORT      TCP client\n"
+               "  /dev/ttyACM0, /dev/ttyAMA0:921600   serial device[:baud] (default 921600)\n\n"
+               + OUTPUTS_HELP + "\n\n" + EXIT_STATUSES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    run.add_argument("--connect", metavar="URL", help="the MAVLink link (required here or in --config)")
+    _add_common(run)
+    run.add_argument("--rerun", metavar="TARGET", nargs="?", const="spawn",
+                     help="rerun output: FILE.rrd, spawn (default when given alone), connect, "
+                          "connect=URL, or serve")
+    run.add_argument("--via", choices=VIA_CHOICES, help="MAVLink library for the link (default pymavlink)")
+    run.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (wall clock)")
+    run.add_argument("--no-request-streams", dest="request_streams", action="store_false", default=None,
+                     help="do not send SET_MESSAGE_INTERVAL requests")
+    run.add_argument("--status-interval", type=float, metavar="S",
+                     help="print rows and message rates to stderr every S seconds")
+    return top
+
+
+# ----------------------------------------------------------------------------- helpers
+def _say(msg: str) -> None:
+    print(f"onboard: {msg}", file=sys.stderr, flush=True)
+
+
+def _config_from_args(args: argparse.Namespace) -> OnboardConfig:
+    cfg = load_config(args.config)
+    over: dict[str, Any] = {
+        "gain": args.gain,
+        "summary_json": args.summary_json,
+        "output.csv": args.out,
+        "output.jsonl": args.jsonl,
+        "output.wind_cov": args.wind_cov,
+        "output.wind_cov_sysid": args.wind_cov_sysid,
+        "output.wind_cov_compid": args.wind_cov_compid,
+        "output.rerun": args.rerun,
+        "output.fsync": args.fsync,
+    }
+    if args.command == "run":
+        over.update({
+            "link.connect": args.connect,
+            "link.via": args.via,
+            "duration_s": args.duration,
+            "streams.request": args.request_streams,
+            "status_interval_s": args.status_interval,
+        })
+    if args.command == "run" and args.duration is not None and (
+            not math.isfinite(args.duration) or args.duration <= 0):
+        raise _usage("--duration must be a positive number of seconds")
+    return with_overrides(cfg, over)
+
+
+class _UsageError(OnboardError):
+    exit_status = 2
+
+
+def _usage(msg: str) -> _UsageError:
+    return _UsageError(msg)
+
+
+def shipped_gain_path(name: str = SHIPPED_GAIN) -> Path:
+    """Path of a gain file shipped in the package (``onboard/data``)."""
+    from importlib.resources import files
+
+    return Path(str(files("onboard").joinpath("data", name)))
+
+
+def load_gain(path: str | None) -> Any:
+    """Read the gain file (``None``: the shipped gPC gain). GainFileError (exit 3) otherwise."""
+    from onboard.gain_file import read_gain_file
+
+    p = Path(path) if path is not None else shipped_gain_path()
+    if path is None and not p.is_file():
+        raise GainFileError(f"the shipped gain file {p} is missing (reinstall windgpc, or pass --gain FILE)")
+    try:
+        return read_gain_file(p)
+    except GainFileError:
+        raise
+    except OSError as exc:
+        raise GainFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
+
+
+def open_log(path: str) -> tuple[Any, str]:
+    """(iterable of Received, kind) for a .tlog or .ulg; LogError (exit 4) when unreadable."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            head = f.read(len(ULOG_MAGIC))
+    except FileNotFoundError:
+        raise LogError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise LogError(f"{p}: is a directory, not a log") from None
+    except OSError as exc:
+        raise LogError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if head == ULOG_MAGIC or (p.suffix.lower() == ".ulg" and not head.startswith((b"\xfd", b"\xfe"))):
+        from onboard.sources.ulog import read_ulog
+
+        return read_ulog(p), "ulog"
+    from onboard.sources.tlog import read_tlog
+
+    return read_tlog(p), "tlog"
+
+
+def _make_sinks(cfg: OnboardConfig, *, default_stdout: bool) -> tuple[list[Any], list[Any]]:
+    """(file sinks, network/rerun sinks). Opens files and sockets: call after the gain
+    and the input have been checked, so a bad input leaves no empty output behind."""
+    from onboard.sinks import CsvSink, JsonlSink
+
+    o = cfg.output
+    files: list[Any] = []
+    net: list[Any] = []
+    try:
+        if o.csv is not None or (default_stdout and not (o.jsonl or o.wind_cov or o.rerun)):
+            files.append(_named(CsvSink(o.csv if o.csv is not None else "-", fsync=o.fsync),
+                                f"csv {o.csv or '-'}"))
+        if o.jsonl is not None:
+            files.append(_named(JsonlSink(o.jsonl, fsync=o.fsync), f"jsonl {o.jsonl}"))
+        if o.wind_cov is not None:
+            from onboard.sinks.mavlink_sink import MavlinkWindCovSink
+
+            net.append(_named(MavlinkWindCovSink(o.wind_cov, sysid=o.wind_cov_sysid,
+                                                 compid=o.wind_cov_compid),
+                              f"wind_cov {o.wind_cov}"))
+        if o.rerun is not None:
+            net.append(_rerun_sink(o.rerun))
+    except BaseException:
+        for s in files + net:
+            try:
+                s.close()
+            except Exception:
+                pass
+        raise
+    return files, net
+
+
+def _named(sink: Any, name: str) -> Any:
+    if not getattr(sink, "description", ""):
+        try:
+            sink.description = name
+        except AttributeError:
+            pass
+    return sink
+
+
+def _rerun_sink(target: str) -> Any:
+    from onboard.sinks.rerun_sink import RerunSink
+
+    if target.endswith(".rrd"):
+        return RerunSink.to_file(target)
+    if target == "spawn":
+        return RerunSink.spawn()
+    if target == "serve":
+        sink = RerunSink.serve()
+        _say(f"rerun server: {sink.uri}")
+        return sink
+    if target == "connect":
+        return RerunSink.connect()
+    return RerunSink.connect(target.partition("=")[2])
+
+
+def _estimator(gain: Any, cfg: OnboardConfig) -> Any:
+    from onboard.config import estimator_config
+    from onboard.estimator import Estimator
+
+    return Estimator(gain, estimator_config(cfg.estimator))
+
+
+def _write_summary_json(path: str | None, summary: dict[str, Any]) -> None:
+    if not path:
+        return
+    try:
+        Path(path).write_text(json.dumps(summary, indent=2, default=str, allow_nan=True) + "\n",
+                              encoding="utf-8")
+    except OSError as exc:
+        _say(f"warning: cannot write summary {path}: {exc.strerror or exc}")
+
+
+def _no_valid_warning(summary: dict[str, Any], what: str) -> str | None:
+    if summary["rows_valid"] > 0:
+        return None
+    reasons = summary.get("invalid_reasons") or {}
+    top = ", ".join(f"{k} ×{v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])[:3])
+    if summary["rows_written"] == 0:
+        return f"no estimate rows from {what}: it has no attitude, position and actuator data to step on"
+    return f"no valid estimate in {what}: no usable fixed-wing flight ({top or 'see reasons'})"
+
+
+# ----------------------------------------------------------------------------- commands
+def cmd_replay(args: argparse.Namespace) -> int:
+    cfg = _config_from_args(args)
+    gain = load_gain(cfg.gain)
+    records, kind = open_log(args.log)
+    from onboard.pipeline import Pipeline, PipelineConfig, format_summary
+
+    est = _estimator(gain, cfg)
+    files, net = _make_sinks(cfg, default_stdout=True)
+    # A replay can wait for its sinks: every sink is written synchronously (no drops).
+    pipe = Pipeline(est, file_sinks=files + net, queued_sinks=(),
+                    cfg=PipelineConfig(intake_batches=cfg.queues.intake_batches,
+                                       sink_rows=cfg.queues.sink_rows))
+    summary = asyncio.run(pipe.run_replay(records, description=f"{kind} {args.log}",
+                                          handle_signals=True))
+    summary["source"] = {"decoder": dict(getattr(records, "counters", {}) or {}),
+                         "msg_counts": dict(getattr(records, "msg_counts", {}) or {})}
+    warn = _no_valid_warning(summary, args.log)
+    summary["warnings"] = [w for w in [warn, *summary.get("errors", [])] if w]
+    print(format_summary(summary), file=sys.stderr, flush=True)
+    _write_summary_json(cfg.summary_json, summary)
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    cfg = _config_from_args(args)
+    if not cfg.link.connect:
+        raise _usage("run needs --connect URL (or link.connect in the config file)")
+    from onboard.sources.live import parse_link_url, stream_plan
+
+    url = parse_link_url(cfg.link.connect)  # ConfigError before anything is opened
+    gain = load_gain(cfg.gain)
+    from onboard.pipeline import Pipeline, PipelineConfig, format_summary
+
+    st = cfg.streams
+    att_hz = max(st.attitude_hz, float(gain.meta.rate_hz)) if st.attitude_hz > 0 else 0.0
+    link_kw: dict[str, Any] = {
+        "streams": stream_plan(att_hz, st.local_position_hz, st.servo_output_hz, st.heartbeat_hz),
+        "request_streams": st.request,
+        "sysid": cfg.link.sysid,
+        "compid": cfg.link.compid,
+        "log": _say,
+    }
+    if cfg.link.via == "mavsdk":
+        from onboard.sources.mavsdk_source import open_mavsdk_link
+
+        source: Any = open_mavsdk_link(url, **link_kw)
+    else:
+        from onboard.sources.live import open_link
+
+        source = open_link(url, **link_kw)
+    est = _estimator(gain, cfg)
+    files, net = _make_sinks(cfg, default_stdout=True)
+    pipe = Pipeline(est, file_sinks=files, queued_sinks=net,
+                    cfg=PipelineConfig(intake_batches=cfg.queues.intake_batches,
+                                       sink_rows=cfg.queues.sink_rows,
+                                       status_interval_s=cfg.status_interval_s))
+
+    def opened(src: Any) -> None:
+        verb = "listening on" if url.kind == "udpin" else "connected to"
+        _say(f"{verb} {src.description}")
+
+    try:
+        summary = asyncio.run(pipe.run_live(source, duration_s=cfg.duration_s,
+                                            handle_signals=True, on_open=opened))
+    finally:
+        pipe.close_sinks()
+    warn = None if summary["rows_written"] else "no estimate rows: nothing usable arrived on the link"
+    summary["warnings"] = [w for w in [warn, *summary.get("errors", [])] if w]
+    print(format_summary(summary), file=sys.stderr, flush=True)
+    _write_summary_json(cfg.summary_json, summary)
+    if str(summary["stopped_by"]).startswith("link closed"):
+        raise ConnectionError_(f"{summary['stopped_by']} ({source.description})")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        if args.command == "replay":
+            return cmd_replay(args)
+        return cmd_run(args)
+    except OnboardError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        _quiet_stdout()
+        print(f"{PROG}: error: output closed (broken pipe)", file=sys.stderr, flush=True)
+        return 6
+    except OSError as exc:
+        name = f" {exc.filename}:" if getattr(exc, "filename", None) else ""
+        print(f"{PROG}: error:{name} {exc.strerror or exc}", file=sys.stderr, flush=True)
+        return 2
+    except Exception as exc:  # a bug: one line, the traceback only when asked for
+        if os.environ.get("ONBOARD_DEBUG"):
+            raise
+        text = str(exc).strip().splitlines()
+        print(f"{PROG}: internal error: {type(exc).__name__}: {text[0] if text else ''} "
+              "(set ONBOARD_DEBUG=1 for the traceback)", file=sys.stderr, flush=True)
+        return 1
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe, point stdout at /dev/null so the interpreter's final flush is silent."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except OSError:
+        pass

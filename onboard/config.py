@@ -1,0 +1,345 @@
+"""Typed configuration of ``python -m onboard``: frozen dataclasses, loaded from a TOML file.
+
+The file holds the same settings as the command-line flags; a flag given on the command
+line overrides the file. Every key is optional; unknown keys and values of the wrong type
+are errors (one line naming the key, exit status 2). Relative paths in a file are taken
+relative to the file's directory (so a systemd unit can point at ``/etc/windgpc/onboard.toml``
+holding ``gain = "mtd_gpc.npz"``); relative paths on the command line relative to the
+working directory. Layout (see ``deploy/onboard.example.toml``)::
+
+    gain = "/etc/windgpc/mtd_gpc.npz"   # default: the shipped MTD gPC gain
+    duration_s = 0                        # run: stop after this many seconds (0 = run until stopped)
+    summary_json = ""                     # write the end-of-run summary as JSON here
+    status_interval_s = 0                 # run: print rates/rows to stderr every N s (0 = never)
+
+    [link]          # run only
+    connect = "udpin:127.0.0.1:14540"     # udpin:/udpout:/tcp:HOST:PORT, /dev/ttyACM0[:BAUD]
+    via = "pymavlink"                     # or "mavsdk"
+    sysid = 1                             # our own MAVLink ids (HEARTBEAT, requests)
+    compid = 191
+
+    [streams]       # run only: SET_MESSAGE_INTERVAL requests (0 = do not request)
+    attitude_hz = 50.0
+    local_position_hz = 30.0
+    servo_output_hz = 10.0
+    heartbeat_hz = 1.0
+    request = true
+
+    [output]
+    csv = "est.csv"                       # "-" = stdout
+    jsonl = ""
+    wind_cov = "udpout:127.0.0.1:14550"
+    wind_cov_sysid = 1
+    wind_cov_compid = 191
+    rerun = ""                            # FILE.rrd | spawn | connect | connect=URL | serve
+    fsync = false
+
+    [queues]
+    intake_batches = 256                  # I/O -> estimator (batches = datagrams / reads)
+    sink_rows = 1024                      # estimator -> each network/rerun sink
+
+    [estimator]     # each key optional; absent = the estimator's default (shown)
+    stale_periods = 4.0
+    min_stale_s = 0.1
+    reboot_jump_s = 1.0
+    max_gap_s = 5.0
+    max_bank_deg = 15.0
+    max_yaw_rate_dps = 8.0
+    max_pitch_dev_deg = 15.0
+    max_heading_dev_deg = 20.0
+    min_speed_fraction = 0.6
+    settle_s = 0.5
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from onboard.errors import ConfigError
+
+VIA_CHOICES = ("pymavlink", "mavsdk")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """The live link: URL, library, and our own MAVLink ids (companion computer)."""
+
+    connect: str | None = None
+    via: str = "pymavlink"
+    sysid: int = 1
+    compid: int = 191
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Rates requested from the autopilot with SET_MESSAGE_INTERVAL (Hz; 0: not requested)."""
+
+    attitude_hz: float = 50.0
+    local_position_hz: float = 30.0
+    servo_output_hz: float = 10.0
+    heartbeat_hz: float = 1.0
+    request: bool = True
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """Sinks. ``csv``/``jsonl``: a path or ``-`` (stdout); ``rerun``: ``FILE.rrd``, ``spawn``,
+    ``connect``, ``connect=URL`` or ``serve``; ``wind_cov``: ``udpout:HOST:PORT``."""
+
+    csv: str | None = None
+    jsonl: str | None = None
+    wind_cov: str | None = None
+    wind_cov_sysid: int = 1
+    wind_cov_compid: int = 191
+    rerun: str | None = None
+    fsync: bool = False
+
+
+@dataclass(frozen=True)
+class QueueConfig:
+    """Queue bounds: batches between I/O and the estimator, rows per network/rerun sink."""
+
+    intake_batches: int = 256
+    sink_rows: int = 1024
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """User-facing estimator settings (angles in degrees); ``None`` keeps the estimator's
+    own default (:class:`onboard.estimator.EstimatorConfig`, :class:`onboard.frames.EnvelopeConfig`)."""
+
+    stale_periods: float | None = None
+    min_stale_s: float | None = None
+    reboot_jump_s: float | None = None
+    max_gap_s: float | None = None
+    max_bank_deg: float | None = None
+    max_yaw_rate_dps: float | None = None
+    max_pitch_dev_deg: float | None = None
+    max_heading_dev_deg: float | None = None
+    min_speed_fraction: float | None = None
+    settle_s: float | None = None
+
+
+@dataclass(frozen=True)
+class OnboardConfig:
+    """Everything ``replay`` and ``run`` need besides the log path."""
+
+    gain: str | None = None
+    duration_s: float | None = None
+    summary_json: str | None = None
+    status_interval_s: float = 0.0
+    link: LinkConfig = field(default_factory=LinkConfig)
+    streams: StreamConfig = field(default_factory=StreamConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    queues: QueueConfig = field(default_factory=QueueConfig)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+
+
+_SECTIONS: dict[str, type] = {
+    "link": LinkConfig,
+    "streams": StreamConfig,
+    "output": OutputConfig,
+    "queues": QueueConfig,
+    "estimator": EstimatorSettings,
+}
+# Keys holding file paths (resolved relative to the config file's directory).
+_PATH_KEYS = {"gain", "summary_json", "output.csv", "output.jsonl"}
+
+
+def _type_name(tp: Any) -> str:
+    s = str(tp)
+    return {"float": "a number", "int": "an integer", "bool": "true or false"}.get(s, "a string")
+
+
+def _coerce(key: str, value: Any, tp: Any) -> Any:
+    """Check one TOML value against the field's annotation (a string under PEP 563)."""
+    t = str(tp)
+    base = t.replace(" | None", "")
+    if value is None and "None" in t:
+        return None
+    if base == "bool":
+        if isinstance(value, bool):
+            return value
+    elif base == "int":
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif base == "float":
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            if not math.isfinite(float(value)):
+                raise ConfigError(f"config key '{key}': must be finite, got {value!r}")
+            return float(value)
+    elif base == "str":
+        if isinstance(value, str):
+            return value if value or "None" not in t else None
+    raise ConfigError(f"config key '{key}': expected {_type_name(base)}, got {value!r}")
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for k, v in data.items():
+        key = f"{prefix}{k}"
+        if k not in known:
+            raise ConfigError(f"unknown config key '{key}'")
+        if k in _SECTIONS and prefix == "":
+            if not isinstance(v, dict):
+                raise ConfigError(f"config key '{key}': expected a table [{k}]")
+            kwargs[k] = _build(_SECTIONS[k], v, f"{k}.")
+            continue
+        if isinstance(v, dict):
+            raise ConfigError(f"config key '{key}': expected a value, got a table")
+        kwargs[k] = _coerce(key, v, known[k].type)
+    return cls(**kwargs)
+
+
+def _resolve_paths(cfg: OnboardConfig, base: Path) -> OnboardConfig:
+    def fix(p: str | None) -> str | None:
+        if p is None or p == "-" or os.path.isabs(p):
+            return p
+        return str(base / p)
+
+    out = replace(cfg, gain=fix(cfg.gain), summary_json=fix(cfg.summary_json))
+    o = out.output
+    rr = o.rerun
+    if rr is not None and rr.endswith(".rrd"):
+        rr = fix(rr)
+    return replace(out, output=replace(o, csv=fix(o.csv), jsonl=fix(o.jsonl), rerun=rr))
+
+
+def load_config(path: str | os.PathLike[str] | None) -> OnboardConfig:
+    """Read a TOML config file (``None``: the defaults). Errors are one line, exit 2."""
+    if path is None:
+        return validate(OnboardConfig())
+    p = Path(path)
+    try:
+        text = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"config file {p}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {p}: cannot read: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {p}: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {p}: bad TOML: {exc}") from None
+    try:
+        cfg = _build(OnboardConfig, data, "")
+    except ConfigError as exc:
+        raise ConfigError(f"config file {p}: {exc}") from None
+    cfg = _resolve_paths(cfg, p.resolve().parent)
+    try:
+        return validate(cfg)
+    except ConfigError as exc:
+        raise ConfigError(f"config file {p}: {exc}") from None
+
+
+def with_overrides(cfg: OnboardConfig, overrides: Mapping[str, Any]) -> OnboardConfig:
+    """Apply ``{"gain": ..., "output.csv": ..., "link.connect": ...}``; ``None`` values are
+    skipped (flag not given). The result is validated."""
+    top: dict[str, Any] = {}
+    sections: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        sec, _, name = key.rpartition(".")
+        if sec:
+            if sec not in _SECTIONS or name not in {f.name for f in fields(_SECTIONS[sec])}:
+                raise ConfigError(f"unknown config key '{key}'")
+            sections.setdefault(sec, {})[name] = value
+        else:
+            if name not in {f.name for f in fields(OnboardConfig)} or name in _SECTIONS:
+                raise ConfigError(f"unknown config key '{key}'")
+            top[name] = value
+    for sec, vals in sections.items():
+        top[sec] = replace(getattr(cfg, sec), **vals)
+    return validate(replace(cfg, **top))
+
+
+def validate(cfg: OnboardConfig) -> OnboardConfig:
+    """Range checks, one line naming the key. Normalizes ``duration_s`` 0 to ``None``."""
+    if cfg.link.via not in VIA_CHOICES:
+        raise ConfigError(f"config key 'link.via': expected one of {', '.join(VIA_CHOICES)}, "
+                          f"got {cfg.link.via!r}")
+    for key in ("link.sysid", "output.wind_cov_sysid"):
+        v = _get(cfg, key)
+        if not 1 <= v <= 255:
+            raise ConfigError(f"config key '{key}': must be in 1..255, got {v}")
+    for key in ("link.compid", "output.wind_cov_compid"):
+        v = _get(cfg, key)
+        if not 0 <= v <= 255:
+            raise ConfigError(f"config key '{key}': must be in 0..255, got {v}")
+    for f in fields(StreamConfig):
+        if f.name.endswith("_hz"):
+            v = getattr(cfg.streams, f.name)
+            if not 0 <= v <= 1000:
+                raise ConfigError(f"config key 'streams.{f.name}': must be in 0..1000 Hz, got {v}")
+    for key in ("queues.intake_batches", "queues.sink_rows"):
+        v = _get(cfg, key)
+        if not 1 <= v <= 1_000_000:
+            raise ConfigError(f"config key '{key}': must be in 1..1000000, got {v}")
+    for f in fields(EstimatorSettings):
+        v = getattr(cfg.estimator, f.name)
+        if v is not None and not v > 0:
+            raise ConfigError(f"config key 'estimator.{f.name}': must be > 0, got {v}")
+    if cfg.duration_s is not None and cfg.duration_s < 0:
+        raise ConfigError(f"config key 'duration_s': must be >= 0, got {cfg.duration_s}")
+    if cfg.status_interval_s < 0:
+        raise ConfigError(f"config key 'status_interval_s': must be >= 0, got {cfg.status_interval_s}")
+    if cfg.output.csv == "-" and cfg.output.jsonl == "-":
+        raise ConfigError("config keys 'output.csv' and 'output.jsonl' cannot both be '-' (stdout)")
+    rr = cfg.output.rerun
+    if rr is not None and not (rr.endswith(".rrd") or rr in ("spawn", "connect", "serve")
+                               or rr.startswith("connect=")):
+        raise ConfigError(f"config key 'output.rerun': expected FILE.rrd, spawn, connect, "
+                          f"connect=URL or serve, got {rr!r}")
+    if cfg.duration_s == 0:
+        cfg = replace(cfg, duration_s=None)
+    return cfg
+
+
+def _get(cfg: OnboardConfig, key: str) -> Any:
+    obj: Any = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def estimator_config(s: EstimatorSettings) -> Any:
+    """The :class:`onboard.estimator.EstimatorConfig` for these settings (imported here,
+    lazily, so that loading a config stays cheap)."""
+    from onboard.estimator import EstimatorConfig
+    from onboard.frames import EnvelopeConfig
+
+    env_keys = {
+        "max_bank_deg": ("max_bank_rad", math.radians),
+        "max_yaw_rate_dps": ("max_yaw_rate_radps", math.radians),
+        "max_pitch_dev_deg": ("max_pitch_dev_rad", math.radians),
+        "max_heading_dev_deg": ("max_heading_dev_rad", math.radians),
+        "min_speed_fraction": ("min_speed_fraction", float),
+        "settle_s": ("settle_s", float),
+    }
+    env_kw: dict[str, float] = {}
+    est_kw: dict[str, Any] = {}
+    for f in fields(EstimatorSettings):
+        v = getattr(s, f.name)
+        if v is None:
+            continue
+        if f.name in env_keys:
+            name, conv = env_keys[f.name]
+            env_kw[name] = conv(v)
+        else:
+            est_kw[f.name] = float(v)
+    return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), **est_kw)
+
+
+def as_dict(cfg: OnboardConfig) -> dict[str, Any]:
+    """Plain-dict view (for the summary / debugging)."""
+    return dataclasses.asdict(cfg)
