@@ -104,17 +104,22 @@ def run_demo(args) -> int:  # type: ignore[no-untyped-def]
         + ", ".join(f"{v:.3f}" for v in sc.mean_sigma_ned_mps) + " m/s"
     )
     if rates:
-        print("demo: rates seen by the runtime (Hz): "
-              + ", ".join(f"{k} {_rate(v)}" for k, v in sorted(rates.items())))  # fmt: skip
+        # Counts over the flight's simulated duration: the autopilot's clock, not the wall
+        # clock (the demo runs faster than real time).
+        print("demo: message rates seen by the runtime (Hz of flight time, after its "
+              "SET_MESSAGE_INTERVAL requests): "
+              + ", ".join(f"{k} {_rate(v, cfg.duration_s)}" for k, v in sorted(rates.items())
+                          if k != "COMMAND_ACK"))  # fmt: skip
     print(f"demo: rows written {sc.rows} -> {est_csv}, {est_jsonl}")
     print(f"demo: open the estimate in rerun: rerun {rrd}")
     return 0
 
 
-def _rate(v: object) -> str:
-    if isinstance(v, dict):
-        v = v.get("mean", v.get("last", next(iter(v.values()), float("nan"))))
-    return f"{float(v):.0f}" if isinstance(v, int | float) else str(v)
+def _rate(v: object, duration_s: float) -> str:
+    """A stream's rate in flight time: its message count over the flight's duration."""
+    if isinstance(v, dict) and isinstance(v.get("count"), int) and duration_s > 0:
+        return f"{v['count'] / duration_s:.1f}"
+    return "?"
 
 
 def add_demo_arguments(p) -> None:  # type: ignore[no-untyped-def]
