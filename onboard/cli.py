@@ -60,6 +60,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wind-cov-sysid", type=int, metavar="N", help="WIND_COV source sysid (default 1)")
     p.add_argument("--wind-cov-compid", type=int, metavar="N",
                    help="WIND_COV source compid (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)")
+    p.add_argument("--wind-cov-signing-key", metavar="KEY",
+                   help="sign WIND_COV (MAVLink2): a key file (32 raw bytes or 64 hex digits) or "
+                        "64 hex digits (visible in the process list: prefer a file)")
+    p.add_argument("--wind-cov-link-id", type=int, metavar="N",
+                   help="MAVLink2 signing link id of the WIND_COV link (0..255, default 0)")
     p.add_argument("--fsync", action="store_true", default=None,
                    help="fsync file outputs after every row (slower; survives power loss)")
     p.add_argument("--config", metavar="FILE",
@@ -132,6 +137,8 @@ def _config_from_args(args: argparse.Namespace) -> OnboardConfig:
         "output.wind_cov": args.wind_cov,
         "output.wind_cov_sysid": args.wind_cov_sysid,
         "output.wind_cov_compid": args.wind_cov_compid,
+        "output.wind_cov_signing_key": args.wind_cov_signing_key,
+        "output.wind_cov_link_id": args.wind_cov_link_id,
         "output.rerun": args.rerun,
         "output.fsync": args.fsync,
     }
@@ -208,6 +215,11 @@ def _make_sinks(cfg: OnboardConfig, *, default_stdout: bool) -> tuple[list[Any],
     o = cfg.output
     files: list[Any] = []
     net: list[Any] = []
+    signing_key = None
+    if o.wind_cov is not None and o.wind_cov_signing_key is not None:
+        from onboard.sinks.mavlink_sink import load_signing_key
+
+        signing_key = load_signing_key(o.wind_cov_signing_key)  # before any output is opened
     try:
         if o.csv is not None or (default_stdout and not (o.jsonl or o.wind_cov or o.rerun)):
             files.append(_named(CsvSink(o.csv if o.csv is not None else "-", fsync=o.fsync),
@@ -218,8 +230,10 @@ def _make_sinks(cfg: OnboardConfig, *, default_stdout: bool) -> tuple[list[Any],
             from onboard.sinks.mavlink_sink import MavlinkWindCovSink
 
             net.append(_named(MavlinkWindCovSink(o.wind_cov, sysid=o.wind_cov_sysid,
-                                                 compid=o.wind_cov_compid),
-                              f"wind_cov {o.wind_cov}"))
+                                                 compid=o.wind_cov_compid,
+                                                 signing_key=signing_key,
+                                                 link_id=o.wind_cov_link_id),
+                              f"wind_cov {o.wind_cov}" + (" (signed)" if o.wind_cov_signing_key else "")))
         if o.rerun is not None:
             net.append(_rerun_sink(o.rerun))
     except BaseException:

@@ -31,6 +31,8 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     wind_cov = "udpout:127.0.0.1:14550"
     wind_cov_sysid = 1
     wind_cov_compid = 191
+    wind_cov_signing_key = ""             # MAVLink2 signing: 64 hex digits or a key file (32 bytes / hex)
+    wind_cov_link_id = 0                  # signing link id (0..255)
     rerun = ""                            # FILE.rrd | spawn | connect | connect=URL | serve
     fsync = false
 
@@ -98,6 +100,8 @@ class OutputConfig:
     wind_cov: str | None = None
     wind_cov_sysid: int = 1
     wind_cov_compid: int = 191
+    wind_cov_signing_key: str | None = None  # 64 hex digits or a key file; None: unsigned
+    wind_cov_link_id: int = 0
     rerun: str | None = None
     fsync: bool = False
 
@@ -210,7 +214,16 @@ def _resolve_paths(cfg: OnboardConfig, base: Path) -> OnboardConfig:
     rr = o.rerun
     if rr is not None and rr.endswith(".rrd"):
         rr = fix(rr)
-    return replace(out, output=replace(o, csv=fix(o.csv), jsonl=fix(o.jsonl), rerun=rr))
+    key = o.wind_cov_signing_key
+    if key is not None and not _looks_hex_key(key):
+        key = fix(key)  # a key file
+    return replace(out, output=replace(o, csv=fix(o.csv), jsonl=fix(o.jsonl), rerun=rr,
+                                       wind_cov_signing_key=key))
+
+
+def _looks_hex_key(text: str) -> bool:
+    t = text.strip()
+    return len(t) == 64 and all(c in "0123456789abcdefABCDEF" for c in t)
 
 
 def load_config(path: str | os.PathLike[str] | None) -> OnboardConfig:
@@ -272,7 +285,7 @@ def validate(cfg: OnboardConfig) -> OnboardConfig:
         v = _get(cfg, key)
         if not 1 <= v <= 255:
             raise ConfigError(f"config key '{key}': must be in 1..255, got {v}")
-    for key in ("link.compid", "output.wind_cov_compid"):
+    for key in ("link.compid", "output.wind_cov_compid", "output.wind_cov_link_id"):
         v = _get(cfg, key)
         if not 0 <= v <= 255:
             raise ConfigError(f"config key '{key}': must be in 0..255, got {v}")

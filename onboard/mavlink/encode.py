@@ -22,9 +22,14 @@ WIND_COV (id 231) mapping, following the message definition:
 ``wind_alt``       altitude AMSL of the estimate, m (NaN if unknown)
 =================  =================================================================
 
+``wind_cov_message`` is the only place this mapping is written; ``encode_wind_cov``,
+:class:`Encoder` and the WIND_COV sink (``onboard.sinks.mavlink_sink``) all go through it.
+
 Signing (MAVLink2, optional): pass a :class:`Signing`; the 48-bit timestamp (10 µs units
 since 2015-01-01) must increase from frame to frame on a link, which
-:class:`Encoder` takes care of.
+:class:`Encoder` takes care of. A receiver accepts a new signed stream only if its
+timestamp is at most a minute behind the receiver's own clock, so a live sender passes its
+wall clock (``now_unix_s``).
 """
 
 from __future__ import annotations
@@ -68,17 +73,63 @@ def signing_timestamp_from_unix(unix_time_s: float) -> int:
     return max(0, int((unix_time_s - SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
-def _pack(msg: Any, sysid: int, compid: int, seq: int, signing: Signing | None) -> bytes:
+def _packer(sysid: int, compid: int) -> Any:
+    """A pymavlink ``MAVLink`` object used only as a packer (file ``None``: no I/O)."""
     if not (0 <= sysid <= 255 and 0 <= compid <= 255):
         raise ValueError("sysid and compid must be in 0..255")
-    mav = _mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    return _mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+
+def _pack_with(mav: Any, msg: Any, seq: int, signing: Signing | None) -> bytes:
+    """Pack ``msg`` with packer ``mav`` (its source ids), sequence ``seq`` and optional
+    signing. The packer's state is set from the arguments every time, so one packer can
+    be reused frame after frame (creating one costs about as much as packing a frame)."""
     mav.seq = seq % 256
     if signing is not None:
         mav.signing.secret_key = signing.secret_key
         mav.signing.link_id = signing.link_id
         mav.signing.timestamp = signing.timestamp_10us
         mav.signing.sign_outgoing = True
+    else:
+        mav.signing.secret_key = None
+        mav.signing.sign_outgoing = False
     return bytes(msg.pack(mav))
+
+
+def _pack(msg: Any, sysid: int, compid: int, seq: int, signing: Signing | None) -> bytes:
+    return _pack_with(_packer(sysid, compid), msg, seq, signing)
+
+
+def _accuracy_1sigma(var_m2ps2: float) -> float:
+    """sqrt(variance); 0 (the definition's "unknown") for a NaN or negative variance."""
+    return math.sqrt(var_m2ps2) if math.isfinite(var_m2ps2) and var_m2ps2 >= 0 else 0.0
+
+
+def wind_cov_message(
+    *,
+    time_boot_us: int,
+    wind_ned_mps: tuple[float, float, float],
+    var_ned_m2ps2: tuple[float, float, float],
+    variability_horiz_mps: float = math.nan,
+    variability_vert_mps: float = math.nan,
+    wind_alt_msl_m: float = math.nan,
+) -> Any:
+    """The pymavlink WIND_COV message object: the one place the field mapping (module
+    docstring) is written down. Used by :func:`encode_wind_cov`, :class:`Encoder` and so
+    by the WIND_COV sink (``onboard.sinks.mavlink_sink``)."""
+    var_n, var_e, var_d = (float(v) for v in var_ned_m2ps2)
+    wn, we, wd = (float(w) for w in wind_ned_mps)
+    return _mav.MAVLink_wind_cov_message(
+        max(int(time_boot_us), 0),
+        wn,
+        we,
+        wd,
+        float(variability_horiz_mps),
+        float(variability_vert_mps),
+        float(wind_alt_msl_m),
+        _accuracy_1sigma(var_n + var_e),  # horiz_accuracy: RMS of the horizontal error vector
+        _accuracy_1sigma(var_d),  # vert_accuracy
+    )
 
 
 def encode_wind_cov(
@@ -97,21 +148,13 @@ def encode_wind_cov(
     """One WIND_COV frame (mapping in the module docstring). ``var_ned_m2ps2`` is the
     diagonal of the estimate's covariance (N, E, D), m²/s²; a NaN variance gives an
     accuracy of 0 ("unknown" in the definition)."""
-    var_n, var_e, var_d = (float(v) for v in var_ned_m2ps2)
-    horiz = math.sqrt(var_n + var_e) if math.isfinite(var_n + var_e) and var_n + var_e >= 0 else 0.0
-    vert = math.sqrt(var_d) if math.isfinite(var_d) and var_d >= 0 else 0.0
-    wn, we, wd = (float(w) for w in wind_ned_mps)
-    mav = _mav.MAVLink(None)
-    msg = mav.wind_cov_encode(
-        int(time_boot_us),
-        wn,
-        we,
-        wd,
-        float(variability_horiz_mps),
-        float(variability_vert_mps),
-        float(wind_alt_msl_m),
-        horiz,
-        vert,
+    msg = wind_cov_message(
+        time_boot_us=time_boot_us,
+        wind_ned_mps=wind_ned_mps,
+        var_ned_m2ps2=var_ned_m2ps2,
+        variability_horiz_mps=variability_horiz_mps,
+        variability_vert_mps=variability_vert_mps,
+        wind_alt_msl_m=wind_alt_msl_m,
     )
     return _pack(msg, sysid, compid, seq, signing)
 
@@ -197,6 +240,7 @@ class Encoder:
     ) -> None:
         self.sysid = sysid
         self.compid = compid
+        self._mav = _packer(sysid, compid)
         self._seq = 0
         self._key = signing_key
         self._link_id = link_id
@@ -227,18 +271,15 @@ class Encoder:
         now_unix_s: float | None = None,
     ) -> bytes:
         seq, signing = self._next(now_unix_s)
-        return encode_wind_cov(
+        msg = wind_cov_message(
             time_boot_us=time_boot_us,
             wind_ned_mps=wind_ned_mps,
             var_ned_m2ps2=var_ned_m2ps2,
-            sysid=self.sysid,
-            compid=self.compid,
-            seq=seq,
             variability_horiz_mps=variability_horiz_mps,
             variability_vert_mps=variability_vert_mps,
             wind_alt_msl_m=wind_alt_msl_m,
-            signing=signing,
         )
+        return _pack_with(self._mav, msg, seq, signing)
 
     def heartbeat(self, *, now_unix_s: float | None = None) -> bytes:
         seq, signing = self._next(now_unix_s)

@@ -1,24 +1,26 @@
 """MAVLink WIND_COV (id 231) sink: the estimate back to the autopilot / ground station.
 
-Field mapping from an :class:`EstimateRow` (NED, SI):
+One definition of the message: the frames are built by :class:`onboard.mavlink.encode.Encoder`
+(``wind_cov_message`` holds the field mapping, following the message definition). This module
+only maps an :class:`EstimateRow` onto that encoder's arguments and sends the bytes:
 
 ================  =========================================================================
 WIND_COV field    value
 ================  =========================================================================
-time_usec         ``row.time_usec`` if given, else ``round(row.time_s · 1e6)``
-wind_x/y/z        mean wind N, E, D (m/s) — the definition's x/y/z are NED
-var_horiz         var_n + var_e (m²/s²)
-var_vert          var_d (m²/s²)
-wind_alt          ``row.alt_msl_m`` (m, MSL), NaN when unknown
-horiz_accuracy    sqrt(var_n + var_e) (m/s): 1-σ of the horizontal estimate
+time_usec         ``row.time_usec`` (µs since autopilot boot: the estimator sets it from the
+                  autopilot's sample time), else ``round(row.time_s · 1e6)``
+wind_x/y/z        mean wind N, E, D (m/s): the definition's x/y/z are NED
+horiz_accuracy    sqrt(var_n + var_e) (m/s): 1-σ of the horizontal estimate (RMS length of
+                  the horizontal error vector) from parametric uncertainty
 vert_accuracy     sqrt(var_d) (m/s): 1-σ of the vertical estimate
+var_horiz         NaN: the definition's "variability of wind in XY, 1-STD estimated from a
+var_vert          1 Hz lowpassed wind estimate" (turbulence), which the filter does not
+                  estimate; NaN is the definition's "unknown"
+wind_alt          ``row.alt_msl_m`` (m, MSL), NaN when unknown
 ================  =========================================================================
 
-The message definition calls var_horiz/var_vert the 1-σ *variability* of a 1 Hz low-passed
-wind (units m/s) and horiz/vert_accuracy the 1-σ accuracy. We have no variability estimate;
-like PX4 itself, which fills var_horiz with a sum of variances (variance_north +
-variance_east), we put the sums of variances there, and the 1-σ of our parametric-uncertainty
-estimate in the accuracy fields. For a nominal filter (no parameter variance) these are 0.
+For a nominal filter (``row.parametric`` False) the variances are 0 ("not computed"), so the
+accuracies are 0, which the definition reads as "unknown".
 
 Invalid rows are **not sent** (counted in ``skipped_invalid``): a ground station then keeps
 showing the last valid wind rather than NaN.
@@ -26,95 +28,75 @@ showing the last valid wind rather than NaN.
 Default source ids: sysid 1, compid 191 (MAV_COMP_ID_ONBOARD_COMPUTER): QGroundControl shows
 the wind of messages whose sysid is the vehicle's, whatever the compid.
 
+Signing (optional, MAVLink2): a 32-byte secret key and a link id (0-255). The key comes from
+:func:`load_signing_key`: 64 hex digits, or a file holding the 32 raw bytes or 64 hex digits.
+The signing timestamp follows the wall clock (a receiver refuses a new stream more than a
+minute behind its own clock) and increases by at least one tick per frame.
+
 Transport: plain non-blocking UDP datagrams to ``udpout:HOST:PORT`` (default
 ``udpout:127.0.0.1:14550``, loopback). A send that would block (OS buffer full) or fails
 transiently is dropped and counted in ``dropped``; the sink never blocks the filter.
-
-The message encoder here is private (``_pack_wind_cov``, pymavlink's own packer writing into
-a bytes-capturing file object). ``onboard.mavlink.encode.encode_wind_cov`` is a separate
-encoder; the two must agree on the mapping above before one replaces the other.
 """
 
 from __future__ import annotations
 
 import errno
 import math
+import re
 import socket
-from dataclasses import dataclass
-
-from pymavlink.dialects.v20 import common as mavlink2
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 from onboard.errors import ConfigError, ConnectionError_
+from onboard.mavlink.encode import Encoder
 from onboard.sinks.base import EstimateRow
 
 DEFAULT_DESTINATION = "udpout:127.0.0.1:14550"
 DEFAULT_SYSID = 1
 DEFAULT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+SIGNING_KEY_BYTES = 32
+_HEX_KEY = re.compile(r"^[0-9a-fA-F]{64}$")
 
 
-@dataclass(frozen=True)
-class WindCovFields:
-    """The WIND_COV payload, in the message's own field names and units."""
+def load_signing_key(spec: str | bytes) -> bytes:
+    """A MAVLink2 secret key: 32 bytes as given, 64 hex digits, or the path of a file
+    holding the 32 raw bytes or 64 hex digits (surrounding whitespace ignored).
+    ConfigError (one line, exit 2) otherwise. (MAVProxy and QGroundControl derive the
+    key from a passphrase as sha256(passphrase); pass that digest's hex.)"""
+    if isinstance(spec, bytes):
+        if len(spec) != SIGNING_KEY_BYTES:
+            raise ConfigError(f"MAVLink2 signing key must be {SIGNING_KEY_BYTES} bytes, got {len(spec)}")
+        return spec
+    text = spec.strip()
+    if _HEX_KEY.match(text):
+        return bytes.fromhex(text)
+    p = Path(text).expanduser()
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"signing key {text!r}: neither 64 hex digits nor an existing file") from None
+    except OSError as exc:
+        raise ConfigError(f"signing key file {p}: cannot read: {exc.strerror or exc}") from None
+    if len(data) == SIGNING_KEY_BYTES:
+        return data
+    stripped = data.strip()
+    if _HEX_KEY.match(stripped.decode("ascii", errors="replace")):
+        return bytes.fromhex(stripped.decode("ascii"))
+    raise ConfigError(f"signing key file {p}: expected {SIGNING_KEY_BYTES} raw bytes or 64 hex digits, "
+                      f"got {len(data)} bytes")
 
-    time_usec: int
-    wind_x: float
-    wind_y: float
-    wind_z: float
-    var_horiz: float
-    var_vert: float
-    wind_alt: float
-    horiz_accuracy: float
-    vert_accuracy: float
 
-
-def wind_cov_fields(row: EstimateRow) -> WindCovFields:
-    """Map a (valid) row to WIND_COV fields (see the module table)."""
-    var_n, var_e, var_d = (float(v) for v in row.var_ned_m2ps2)
-    var_h = var_n + var_e
+def wind_cov_arguments(row: EstimateRow) -> dict[str, Any]:
+    """The encoder's arguments for a (valid) row (see the module table)."""
     time_usec = row.time_usec if row.time_usec is not None else round(row.time_s * 1e6)
-    return WindCovFields(
-        time_usec=max(int(time_usec), 0),
-        wind_x=float(row.wind_ned_mps[0]),
-        wind_y=float(row.wind_ned_mps[1]),
-        wind_z=float(row.wind_ned_mps[2]),
-        var_horiz=var_h,
-        var_vert=var_d,
-        wind_alt=math.nan if row.alt_msl_m is None else float(row.alt_msl_m),
-        horiz_accuracy=math.sqrt(max(var_h, 0.0)),
-        vert_accuracy=math.sqrt(max(var_d, 0.0)),
-    )
-
-
-class _Capture:
-    """File-like object that keeps the last bytes pymavlink writes."""
-
-    def __init__(self) -> None:
-        self.last = b""
-
-    def write(self, data: bytes) -> None:
-        self.last = bytes(data)
-
-
-class _WindCovPacker:
-    """Packs WIND_COV frames (MAVLink 2) with one sequence counter per sink."""
-
-    def __init__(self, sysid: int, compid: int) -> None:
-        self._capture = _Capture()
-        self._mav = mavlink2.MAVLink(self._capture, srcSystem=sysid, srcComponent=compid)
-
-    def pack(self, f: WindCovFields) -> bytes:
-        self._mav.wind_cov_send(
-            f.time_usec, f.wind_x, f.wind_y, f.wind_z, f.var_horiz, f.var_vert,
-            f.wind_alt, f.horiz_accuracy, f.vert_accuracy,
-        )
-        return self._capture.last
-
-
-def _pack_wind_cov(f: WindCovFields, sysid: int, compid: int, seq: int = 0) -> bytes:
-    """One WIND_COV frame with the given source ids and sequence number."""
-    packer = _WindCovPacker(sysid, compid)
-    packer._mav.seq = seq % 256
-    return packer.pack(f)
+    return {
+        "time_boot_us": max(int(time_usec), 0),
+        "wind_ned_mps": tuple(float(w) for w in row.wind_ned_mps),
+        "var_ned_m2ps2": tuple(float(v) for v in row.var_ned_m2ps2),
+        "wind_alt_msl_m": math.nan if row.alt_msl_m is None else float(row.alt_msl_m),
+    }
 
 
 def parse_udpout(url: str) -> tuple[str, int]:
@@ -127,7 +109,11 @@ def parse_udpout(url: str) -> tuple[str, int]:
 
 
 class MavlinkWindCovSink:
-    """Sends one WIND_COV datagram per valid row; never blocks."""
+    """Sends one WIND_COV datagram per valid row; never blocks.
+
+    ``signing_key`` (32 bytes, or anything :func:`load_signing_key` reads) turns on MAVLink2
+    signing with ``link_id``; ``clock`` is the wall clock (Unix seconds) the signing
+    timestamp follows."""
 
     def __init__(
         self,
@@ -135,25 +121,40 @@ class MavlinkWindCovSink:
         *,
         sysid: int = DEFAULT_SYSID,
         compid: int = DEFAULT_COMPID,
+        signing_key: bytes | str | None = None,
+        link_id: int = 0,
+        clock: Callable[[], float] = time.time,
     ) -> None:
         if not (0 < sysid < 256 and 0 <= compid < 256):
             raise ConfigError(f"bad MAVLink ids sysid={sysid} compid={compid}")
+        if not 0 <= link_id <= 255:
+            raise ConfigError(f"bad MAVLink2 signing link id {link_id}: must be in 0..255")
+        key = None if signing_key is None else load_signing_key(signing_key)
         host, port = parse_udpout(destination)
         try:
             infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
         except socket.gaierror as exc:
             raise ConnectionError_(f"cannot resolve WIND_COV host '{host}': {exc}") from exc
         family, _, _, _, addr = infos[0]
+        self._clock = clock
+        self._encoder = Encoder(sysid=sysid, compid=compid, signing_key=key, link_id=link_id,
+                                signing_time_s=clock())
         self._addr = addr
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         self._sock.setblocking(False)
-        self._packer = _WindCovPacker(sysid, compid)
         self.sysid = sysid
         self.compid = compid
+        self.signed = key is not None
+        self.link_id = link_id
         self.sent = 0
         self.dropped = 0
         self.skipped_invalid = 0
         self._closed = False
+
+    def frame(self, row: EstimateRow) -> bytes:
+        """The next WIND_COV frame for a valid row (advances the sequence number)."""
+        return self._encoder.wind_cov(**wind_cov_arguments(row),
+                                      now_unix_s=self._clock() if self.signed else None)
 
     def write(self, row: EstimateRow) -> None:
         if self._closed:
@@ -161,7 +162,7 @@ class MavlinkWindCovSink:
         if not row.valid:
             self.skipped_invalid += 1
             return
-        frame = self._packer.pack(wind_cov_fields(row))
+        frame = self.frame(row)
         try:
             self._sock.sendto(frame, self._addr)
             self.sent += 1

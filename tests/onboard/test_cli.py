@@ -3,7 +3,7 @@ loopback stopped by SIGTERM or --duration, the config file, and import lightness
 
 Expected values: the exit statuses documented in onboard/errors.py and the --help text;
 rows equal to the estimator fed the same records directly (tests/onboard/test_pipeline.py
-helpers); the CSV header of the issue; WIND_COV mapping from onboard/sinks/mavlink_sink.py.
+helpers); the CSV header of the issue; WIND_COV mapping from onboard/mavlink/encode.py.
 """
 
 from __future__ import annotations
@@ -167,21 +167,8 @@ def test_replay_csv_equals_direct_estimator(tmp_path: Path, nominal_gain_path: P
     assert "rows written" in r2.stderr and HEADER not in r2.stderr
 
 
-def test_replay_rerun_file(tmp_path: Path, nominal_gain_path: Path, gain: GainFile) -> None:
-    """--rerun x.rrd: the file reads back with one validity row per estimate row."""
-    pytest.importorskip("rerun")
-    from onboard.sinks.rerun_sink import read_rrd_entity_counts
-
-    log = tmp_path / "f.tlog"
-    make_flight(gain, 4.0).write_tlog(log)
-    ref = direct_rows(gain, log)
-    rrd = tmp_path / "x.rrd"
-    r = onboard("replay", str(log), "--gain", str(nominal_gain_path), "--rerun", str(rrd),
-                "--out", str(tmp_path / "e.csv"))
-    assert r.returncode == 0, r.stderr
-    counts = read_rrd_entity_counts(rrd)
-    assert counts["validity"] == len(ref)
-    assert counts["wind/n"] == sum(r.valid for r in ref)
+# `replay --rerun x.rrd` reading back (entity paths, row counts, times, values):
+# tests/onboard/test_rerun.py.
 
 
 def _real_logs() -> list[Path]:

@@ -1,7 +1,7 @@
 """Sinks: CSV, JSON lines, MAVLink WIND_COV (bytes and loopback UDP), rerun .rrd.
 
 Expected values are the rows given to the sinks (round trips), the WIND_COV mapping written
-in onboard/sinks/mavlink_sink.py (recomputed here independently), and pymavlink's own
+in onboard/sinks/mavlink_sink.py (field values: tests/onboard/test_wind_cov.py), and pymavlink's own
 decoder as the peer.
 """
 
@@ -22,11 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.errors import ConfigError, ConnectionError_
 from onboard.sinks import CSV_HEADER, CsvSink, EstimateRow, FanOut, JsonlSink, Sink
 from onboard.sinks.jsonl_sink import parse_jsonl_line
-from onboard.sinks.mavlink_sink import (
-    MavlinkWindCovSink,
-    _pack_wind_cov,
-    wind_cov_fields,
-)
+from onboard.sinks.mavlink_sink import MavlinkWindCovSink
 
 
 def _rows(count: int = 12, seed: int = 0) -> list[EstimateRow]:
@@ -149,29 +145,8 @@ def _decode_all(data: bytes) -> list[Any]:
     return mav.parse_buffer(data) or []
 
 
-def test_wind_cov_bytes_decode_with_pymavlink() -> None:
-    row = EstimateRow.from_cov(12.345678, [3.5, -1.25, 0.2], np.diag([0.04, 0.09, 0.01]),
-                               True, alt_msl_m=512.0)
-    frame = _pack_wind_cov(wind_cov_fields(row), sysid=1, compid=191, seq=42)
-    (msg,) = _decode_all(frame)
-    assert msg.get_type() == "WIND_COV"
-    assert (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq()) == (1, 191, 42)
-    assert msg.time_usec == 12345678
-    f32: dict[str, Any] = {"rel": 1e-6, "abs": 1e-7}
-    assert (msg.wind_x, msg.wind_y, msg.wind_z) == (pytest.approx(3.5, **f32),
-                                                    pytest.approx(-1.25, **f32),
-                                                    pytest.approx(0.2, **f32))
-    # Mapping (module docstring): var_* = sums of variances, *_accuracy = their 1-σ.
-    assert msg.var_horiz == pytest.approx(0.04 + 0.09, **f32)
-    assert msg.var_vert == pytest.approx(0.01, **f32)
-    assert msg.horiz_accuracy == pytest.approx(math.sqrt(0.13), **f32)
-    assert msg.vert_accuracy == pytest.approx(0.1, **f32)
-    assert msg.wind_alt == pytest.approx(512.0)
-    no_alt = _pack_wind_cov(wind_cov_fields(EstimateRow.from_cov(0.0, [0, 0, 0],
-                                                                 np.zeros((3, 3)), False)),
-                            sysid=7, compid=1)
-    (m2,) = _decode_all(no_alt)
-    assert math.isnan(m2.wind_alt) and m2.get_srcSystem() == 7
+# The WIND_COV field mapping (one encoder, onboard/mavlink/encode.py) and signing are tested in
+# tests/onboard/test_wind_cov.py; here: the sink's transport.
 
 
 def _free_udp_receiver() -> socket.socket:
