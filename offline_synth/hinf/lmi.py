@@ -35,7 +35,6 @@ import time
 import warnings
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 
 from offline_synth.errors import ConfigError, SynthesisError
@@ -84,6 +83,8 @@ def solve_lmi(
     """Maximize mu subject to (49a) <= -delta I, X >= delta I (Eq. (49)); or, with mu_fixed,
     pick a gain at that mu by `objective` (see module docstring). x_max (optional) adds
     X <= x_max I."""
+    import cvxpy as cp  # not at module level: it takes seconds, and the Riccati route never needs it
+
     n, m, q = problem.n_states, problem.n_meas, problem.n_noise
     A, G, C, F, L = problem.A, problem.G, problem.C, problem.F, problem.L
     X = cp.Variable((n, n), symmetric=True)
