@@ -18,8 +18,10 @@ For each seed and each turbulence level (`none`, `moderate`):
    the truth's low-passed wind (goal <= 0.5 m/s in moderate turbulence).
 
 Prints one table row per seed and level; exit status 1 when a goal or the replay check fails.
+The `along,cross` column (a diagnostic, not the metric) splits the scored error vs the
+low-passed truth into its along-track and cross-track RMS.
 
-    .venv/bin/python bench/e2e_accuracy.py [--seeds 1-5] [--duration 240] [--speed 6] [--jobs 1]
+    .venv/bin/python bench/e2e_accuracy.py [--seeds 1-5] [--duration 240] [--speed 6] [--jobs 2]
 """
 
 from __future__ import annotations
@@ -40,7 +42,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from sitl.score import Score, read_estimates, read_truth, score  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sitl.score import Score, read_estimates, read_truth, score, segment_age  # noqa: E402
 
 PY = sys.executable
 GOAL_NONE_VS_MEAN_MPS = 0.3  # issue #5: --turbulence none, against the commanded wind
@@ -60,7 +64,7 @@ class Case:
     replay_same_validity: bool
     sitl_speedup: float
     link_lost: int
-    wall_s: float
+    along_cross_rms_mps: tuple[float, float]
 
     @property
     def metric_mps(self) -> float:
@@ -129,7 +133,6 @@ def run_case(seed: int, turbulence: str, a: argparse.Namespace, cutoff_hz: float
     live, live_json, live_err = d / "live.csv", d / "live.json", d / "live.stderr"
     tlog, truth = d / "flight.tlog", d / "truth.csv"
     gain = ["--gain", a.gain] if a.gain else []
-    t0 = time.perf_counter()
     with live_err.open("wb") as err:
         proc = subprocess.Popen([PY, "-m", "onboard", "run", "--connect", "udpin:127.0.0.1:0",
                                  "--out", str(live), "--summary-json", str(live_json), *gain],
@@ -162,13 +165,42 @@ def run_case(seed: int, turbulence: str, a: argparse.Namespace, cutoff_hz: float
                        cwd=REPO, env=ENV, capture_output=True, text=True, check=False)
     if r.returncode != 0:
         raise RuntimeError(f"onboard replay exited {r.returncode}: {r.stderr.strip()}")
-    summary = json.loads(live_json.read_text())
+    (d / "fly.json").write_text(fly.stdout)
+    return score_case(seed, turbulence, d)
+
+
+def along_cross_rms(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], first_boot_s: float,
+                    settle_s: float = 20.0) -> tuple[float, float]:
+    """Diagnostic (not the metric): the scored rows' error vs the low-passed truth split into
+    along-track and cross-track components (track direction from the truth's ground track)."""
+    valid = est["valid"] > 0.5
+    age, _ = segment_age(est["time_s"], valid)
+    sel = valid & (age >= settle_s)
+    if not sel.any():
+        return math.nan, math.nan
+    tt = truth["time_boot_us"] * 1e-6
+    t = est["time_s"][sel] + first_boot_s
+    chi = np.unwrap(np.arctan2(np.gradient(truth["X_E_m"]), np.gradient(truth["X_N_m"])))
+    chi_t = np.interp(t, tt, chi)
+    e = [est[f"wind_{c}"][sel] - np.interp(t, tt, truth[f"wind_lowpass_{c}_mps"]) for c in "ne"]
+    along = e[0] * np.cos(chi_t) + e[1] * np.sin(chi_t)
+    cross = -e[0] * np.sin(chi_t) + e[1] * np.cos(chi_t)
+    return float(np.sqrt(np.mean(along**2))), float(np.sqrt(np.mean(cross**2)))
+
+
+def score_case(seed: int, turbulence: str, d: Path) -> Case:
+    """Score one flight's outputs in `d` (also usable on an earlier run: --score-only)."""
+    live, truth = d / "live.csv", d / "truth.csv"
+    summary = json.loads((d / "live.json").read_text())
     first = float(summary.get("estimator", {}).get("first_sample_boot_s") or 0.0)
-    sc = score(read_estimates(live), read_truth(truth), first)
-    n_live, n_rep, worst, same = compare(live, rep)
+    est, tr = read_estimates(live), read_truth(truth)
+    sc = score(est, tr, first)
+    n_live, n_rep, worst, same = compare(live, d / "replay.csv")
     lost = int((summary.get("source", {}).get("decoder") or {}).get("lost", 0) or 0)
-    return Case(seed, turbulence, sc, n_live, n_rep, worst, same,
-                float(json.loads(fly.stdout)["speedup"]), lost, time.perf_counter() - t0)
+    fly_json = d / "fly.json"
+    speedup = float(json.loads(fly_json.read_text())["speedup"]) if fly_json.exists() else math.nan
+    return Case(seed, turbulence, sc, n_live, n_rep, worst, same, speedup, lost,
+                along_cross_rms(est, tr, first))
 
 
 def _seeds(text: str) -> list[int]:
@@ -179,7 +211,8 @@ def _seeds(text: str) -> list[int]:
 
 
 HEAD = (f"{'seed':>4} {'turbulence':>10} {'hRMS vs mean':>12} {'hRMS vs LP':>10} {'goal':>5} "
-        f"{'scored/valid/rows':>18} {'segs':>4} {'bias N,E vs LP':>14} {'replay max|d|':>13} "
+        f"{'scored/valid/rows':>18} {'segs':>4} {'bias N,E vs LP':>14} {'along,cross':>11} "
+        f"{'replay max|d|':>13} "
         f"{'lost':>4} {'sitl x':>6} {'ok':>4}")
 
 
@@ -188,8 +221,9 @@ def fmt(c: Case) -> str:
     rows = f"{s.scored_rows}/{s.valid_rows}/{s.rows}"
     bias = f"{s.bias_vs_lowpass_ned_mps[0]:+.2f},{s.bias_vs_lowpass_ned_mps[1]:+.2f}"
     rep = f"{c.replay_max_diff:.1e}" + ("" if c.replay_ok else " !")
+    ac = f"{c.along_cross_rms_mps[0]:.2f},{c.along_cross_rms_mps[1]:.2f}"
     return (f"{c.seed:>4} {c.turbulence:>10} {s.hrms_vs_mean_mps:>12.3f} {s.hrms_vs_lowpass_mps:>10.3f} "
-            f"{c.goal_mps:>5.1f} {rows:>18} {s.segments:>4} {bias:>14} {rep:>13} {c.link_lost:>4} "
+            f"{c.goal_mps:>5.1f} {rows:>18} {s.segments:>4} {bias:>14} {ac:>11} {rep:>13} {c.link_lost:>4} "
             f"{c.sitl_speedup:>6.1f} {'yes' if c.ok else 'NO':>4}")
 
 
@@ -202,7 +236,9 @@ def main() -> int:
     p.add_argument("--wind", default="3,-2,0", help="commanded mean wind N,E,D (m/s)")
     p.add_argument("--gain", default=None, help="gain file (default: the shipped MTD gPC gain)")
     p.add_argument("--out-dir", default=str(REPO / "out" / "e2e"))
-    p.add_argument("--jobs", type=int, default=1, help="flights at once (each = sitl + onboard)")
+    p.add_argument("--jobs", type=int, default=2, help="flights at once (each = sitl + onboard)")
+    p.add_argument("--score-only", action="store_true",
+                   help="do not fly: re-score the outputs already in --out-dir")
     a = p.parse_args()
     cutoff = gain_cutoff_hz(a.gain)
     cases = [(s, t) for s in _seeds(a.seeds) for t in a.turbulence.split(",")]
@@ -211,7 +247,8 @@ def main() -> int:
           flush=True)
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=max(1, a.jobs)) as ex:
-        futs = [ex.submit(run_case, s, t, a, cutoff) for s, t in cases]
+        futs = [ex.submit(score_case, s, t, Path(a.out_dir) / f"seed{s}_{t}") if a.score_only
+                else ex.submit(run_case, s, t, a, cutoff) for s, t in cases]
         results = []
         print(HEAD, flush=True)
         for f in futs:
