@@ -26,8 +26,11 @@ from offline_synth.discretize import DiscreteObserver, discretize_observer
 from offline_synth.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from offline_synth.errors import ConfigError
 from offline_synth.gpc import Basis, GalerkinSystem, galerkin_system, make_basis
+from offline_synth.gpc.expectations import xi_gram
 from offline_synth.gpc_filter import FORMULATIONS, hinf_problem
 from offline_synth.hinf import FilterProblem, HinfResult, synthesize
+from offline_synth.hinf.structured import KroneckerProblem, kronecker_problem
+from offline_synth.hinf.synthesize import synthesize_kronecker
 from offline_synth.linearize import Linearization, linearize
 from offline_synth.uncertainty import (
     PAPER_ENTRIES,
@@ -39,6 +42,7 @@ from offline_synth.uncertainty import (
 from onboard.gain_file import GainFile, GainMeta
 
 METHODS = ("riccati", "lmi")
+SOLVERS = ("dense", "structured")  # Riccati route: dense Hamiltonian Schur, or hinf/structured.py
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,7 @@ class SynthConfig:
     gamma_factor: float = 1.2
     q_reg: float = 1e-3
     eps_reg: float = 1e-2
+    solver: str = "dense"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def validate(self) -> None:
@@ -68,6 +73,10 @@ class SynthConfig:
             raise ConfigError(f"unknown formulation {self.formulation!r} ({', '.join(FORMULATIONS)})")
         if not (isinstance(self.order, int) and 0 <= self.order <= 6):
             raise ConfigError(f"order must be an integer 0..6, got {self.order!r}")
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"unknown solver {self.solver!r} ({', '.join(SOLVERS)})")
+        if self.solver == "structured" and (self.method != "riccati" or self.formulation != "blockwise"):
+            raise ConfigError("the structured solver needs the riccati method and the blockwise formulation")
         if not self.gamma_factor >= 1.0:
             raise ConfigError(f"gamma factor must be >= 1, got {self.gamma_factor!r}")
         self.augment.validate()
@@ -86,6 +95,7 @@ class SynthConfig:
             "gamma_factor": self.gamma_factor,
             "q_reg": self.q_reg,
             "eps_reg": self.eps_reg,
+            "solver": self.solver,
             "augment": self.augment.to_dict(),
         }
 
@@ -151,6 +161,13 @@ def build_design(af: Airframe, cfg: SynthConfig, lin: Linearization | None = Non
     return Design(cfg, lin, model, aug, basis, gs, problem)
 
 
+def kronecker_design(design: Design) -> KroneckerProblem:
+    """The blockwise design problem in Kronecker form, for the structured Riccati solver."""
+    A_list = [_augment_term(Ak, 3, 3) for Ak in design.model.A_list]
+    a = design.aug
+    return kronecker_problem(design.basis.norms, xi_gram(design.basis), a.A, A_list, a.G, a.C, a.F, a.L)
+
+
 def _version() -> str:
     try:
         return metadata.version("windgpc")
@@ -169,13 +186,18 @@ def synthesize_gain(af: Airframe, cfg: SynthConfig, lin: Linearization | None = 
     """Run the whole pipeline and return the gain file contents with the synthesis evidence."""
     t0 = time.perf_counter()
     design = build_design(af, cfg, lin)
-    result = synthesize(
-        design.problem,
-        method=cfg.method,  # type: ignore[arg-type]  # validated in SynthConfig
-        gamma_factor=cfg.gamma_factor,
-        q_reg=cfg.q_reg,
-        eps_reg=cfg.eps_reg,
-    )
+    if cfg.solver == "structured" and design.model.n_xi > 0:
+        result = synthesize_kronecker(
+            kronecker_design(design), cfg.gamma_factor, cfg.q_reg, cfg.eps_reg, problem=design.problem
+        )
+    else:
+        result = synthesize(
+            design.problem,
+            method=cfg.method,  # type: ignore[arg-type]  # validated in SynthConfig
+            gamma_factor=cfg.gamma_factor,
+            q_reg=cfg.q_reg,
+            eps_reg=cfg.eps_reg,
+        )
     gs = design.galerkin
     obs = discretize_observer(gs.A, gs.B, gs.C, result.K, design.n_y, cfg.rate_hz)
     model = design.model

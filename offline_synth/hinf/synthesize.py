@@ -8,10 +8,12 @@ from typing import Literal
 import numpy as np
 
 from offline_synth.errors import ConfigError, SynthesisError
+from offline_synth.hinf.certificate import bounded_real_certificate
 from offline_synth.hinf.lmi import synthesize_lmi
 from offline_synth.hinf.problem import FilterProblem
 from offline_synth.hinf.result import HinfResult, RouteSolution
 from offline_synth.hinf.riccati import synthesize_riccati
+from offline_synth.hinf.structured import KroneckerProblem, synthesize_structured
 from offline_synth.hinf.verify import hinf_norm
 
 VERIFY_REL_TOL = 1e-3  # achieved norm may exceed gamma by this much (solver tolerances)
@@ -113,4 +115,80 @@ def verified_result(
         regularization=route.regularization,
         iterations=route.iterations,
         diagnostics=route.diagnostics,
+    )
+
+
+def synthesize_kronecker(
+    kp: KroneckerProblem,
+    gamma_factor: float = 1.2,
+    q_reg: float = 1e-3,
+    eps_reg: float = 1e-2,
+    *,
+    search_rel_tol: float = 5e-2,
+    hamiltonian_verify_max: int = 600,
+    problem: FilterProblem | None = None,
+) -> HinfResult:
+    """The Riccati route for a blockwise gPC problem with the structured solver (structured.py).
+
+    gamma* is bracketed to search_rel_tol (an upper bound: see synthesize_structured), the gain
+    is taken at gamma_factor * gamma*. Verification on the unregularized dense error system:
+    always the bounded-real certificate (certificate.py: (BRL) with the solution P, Lyapunov
+    stability, spectral abscissa); for n <= hamiltonian_verify_max also the Hamiltonian
+    bisection norm (verify.hinf_norm), which is then the reported verified norm; above, the
+    reported verified norm is the certified bound gamma (1 + delta). SynthesisError if A - K C
+    is not stable or the bound is not certified.
+    """
+    if not (math.isfinite(gamma_factor) and gamma_factor >= 1.0):
+        raise ConfigError(f"H-inf: gamma_factor must be >= 1, got {gamma_factor}")
+    dense = kp.to_filter_problem() if problem is None else problem
+    route, P = synthesize_structured(kp, gamma_factor, q_reg, eps_reg, search_rel_tol=search_rel_tol)
+    if not np.all(np.isfinite(route.K)):
+        raise SynthesisError("H-inf riccati (structured): gain has non-finite entries")
+    cert = bounded_real_certificate(dense, route.K, P, route.gamma)
+    if not (cert.stable_lyapunov or cert.spectral_abscissa < 0.0):
+        raise SynthesisError(
+            f"H-inf riccati (structured): A - K C is not stable (max Re eig {cert.spectral_abscissa:.3g} 1/s)"
+        )
+    if not cert.certified:
+        raise SynthesisError(
+            f"H-inf riccati (structured): the bounded-real certificate fails at gamma={route.gamma:.6g}"
+        )
+    achieved = cert.bound
+    ham = math.nan
+    if dense.n_states <= hamiltonian_verify_max:
+        err = dense.error_system(route.K)
+        ham = hinf_norm(err.A_e, err.B_e, err.C_e).norm
+        if not ham <= route.gamma * (1.0 + VERIFY_REL_TOL):
+            raise SynthesisError(
+                f"H-inf riccati (structured): verified norm {ham:.6g} exceeds the bound "
+                f"gamma={route.gamma:.6g}"
+            )
+        achieved = ham
+    diagnostics = dict(route.diagnostics)
+    diagnostics.update(
+        {
+            "certificate_bound": cert.bound,
+            "certificate_delta": cert.delta,
+            "lyapunov_stable": 1.0 if cert.stable_lyapunov else 0.0,
+            "abscissa_dense": 1.0 if cert.abscissa_method == "dense eigvals" else 0.0,
+            "hinf_norm_hamiltonian": ham,
+            "norm_lower_bound_dc": cert.dc_gain,
+        }
+    )
+    how = "Hamiltonian bisection + bounded-real certificate" if math.isfinite(ham) else \
+        "bounded-real certificate"
+    return HinfResult(
+        K=route.K,
+        gamma=route.gamma,
+        gamma_opt=route.gamma_opt,
+        gamma_factor=gamma_factor,
+        method=route.method,
+        solver_status=f"{route.solver_status}; verified by {how}",
+        solve_time_s=route.solve_time_s,
+        residual=route.residual,
+        spectral_abscissa=cert.spectral_abscissa,
+        hinf_norm_verified=achieved,
+        regularization=route.regularization,
+        iterations=route.iterations,
+        diagnostics=diagnostics,
     )

@@ -23,6 +23,16 @@ from offline_synth.hinf import (
     sweep_norm,
     synthesize,
 )
+from offline_synth.hinf.certificate import bounded_real_certificate
+from offline_synth.hinf.riccati import gamma_iteration
+from offline_synth.hinf.structured import (
+    KroneckerProblem,
+    kronecker_problem,
+    regularize,
+    solve_structured,
+    synthesize_structured,
+)
+from offline_synth.hinf.synthesize import synthesize_kronecker
 
 # ---------------------------------------------------------------------------------------------
 # Problem builders (seeded)
@@ -280,3 +290,102 @@ def test_lmi_state_guard() -> None:
     prob = integrator_problem(seed=3, n=12)
     with pytest.raises(SynthesisError, match="max_states"):
         synthesize(prob, "lmi", lmi_max_states=10)
+
+
+# ---------------------------------------------------------------------------------------------
+# the structured Riccati route for the blockwise gPC problem (hinf/structured.py) and the
+# bounded-real certificate (hinf/certificate.py)
+
+
+def random_kronecker_problem(seed: int, n_xi: int = 2, order: int = 2) -> KroneckerProblem:
+    """Blockwise gPC-like problem: a stable random A0 (n_b = 5), rank-one A_k (one entry each,
+    as the paper's uncertain entries), the Hermite basis' M_k and norms (gpc library).
+
+    The coupling (0.1 randn per entry against a stability margin of 0.4 1/s) is moderate, like
+    the MTD's; at 0.3 the block-diagonal quasi-Newton of structured.py stalls on some seeds
+    (a stated limitation: the dense solver is then the route)."""
+    from offline_synth.gpc import make_basis, xi_gram
+
+    rng = np.random.default_rng(seed)
+    nb, m, q_w = 5, 3, 2
+    M = rng.standard_normal((nb, nb))
+    A0 = M - (np.max(np.linalg.eigvals(M).real) + 0.4) * np.eye(nb)
+    A_list = []
+    for _ in range(n_xi):
+        Ak = np.zeros((nb, nb))
+        Ak[rng.integers(nb), rng.integers(nb)] = 0.1 * rng.standard_normal()
+        A_list.append(Ak)
+    G0 = np.hstack([rng.standard_normal((nb, q_w)), np.zeros((nb, m))])
+    F0 = np.hstack([np.zeros((m, q_w)), 0.2 * np.eye(m)])
+    basis = make_basis(n_xi, order, "hermite")
+    return kronecker_problem(
+        basis.norms, xi_gram(basis), A0, A_list, G0, rng.standard_normal((m, nb)), F0,
+        rng.standard_normal((2, nb)),
+    )  # fmt: skip
+
+
+def test_kronecker_problem_is_the_blockwise_galerkin_problem() -> None:
+    """Source: Eq. (40a), (41), (51)-(52) -- the Kronecker form rebuilt densely must equal the
+    Galerkin projection + blockwise formulation of gpc_filter (paper case, 3 entries, p = 2)."""
+    from offline_synth.airframe import load_airframe
+    from offline_synth.synth import SynthConfig, build_design, kronecker_design
+
+    design = build_design(load_airframe(), SynthConfig())
+    dense = kronecker_design(design).to_filter_problem()
+    for name in ("A", "G", "C", "F", "L"):
+        np.testing.assert_allclose(getattr(dense, name), getattr(design.problem, name), rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_structured_riccati_matches_dense_hamiltonian_solution(seed: int) -> None:
+    """Source: riccati.solve_filter_riccati (ordered Hamiltonian Schur) on the dense problem;
+    the structured quasi-Newton solution at the same gamma must agree to 1e-8 (relative)."""
+    kp = random_kronecker_problem(seed)
+    dense = kp.to_filter_problem()
+    g_star = gamma_iteration(dense, rel_tol=1e-5).gamma_opt
+    gamma = 1.3 * g_star
+    ref = solve_filter_riccati(dense, gamma)
+    assert ref.feasible and ref.P is not None
+    sol = solve_structured(kp, gamma)
+    assert sol.converged and sol.P is not None
+    assert np.max(np.abs(sol.P - ref.P)) <= 1e-8 * np.max(np.abs(ref.P))
+
+
+def test_structured_gamma_star_agrees_with_dense_gamma_iteration() -> None:
+    """Source: riccati.gamma_iteration (dense bisection, rel 1e-5) on the *same* regularized
+    problem (structured.regularize, q = 1e-3 on the axis modes of A0 in every block). The
+    structured search counts a trial that does not converge as infeasible, so its gamma_opt is an
+    upper bound: it must lie within 1 % above the dense gamma* (search_rel_tol 1e-3; the slack
+    is the slow convergence within ~0.5 % of gamma*), never below it by more than the dense
+    tolerance."""
+    kp = random_kronecker_problem(3, n_xi=3, order=2)
+    reg_kp, _ = regularize(kp, 1e-3, 1e-2)
+    dense_star = gamma_iteration(reg_kp.to_filter_problem(), rel_tol=1e-5).gamma_opt
+    route, _P = synthesize_structured(kp, search_rel_tol=1e-3)
+    assert dense_star * (1 - 1e-4) <= route.gamma_opt <= dense_star * 1.01
+
+
+def test_synthesize_kronecker_bound_checked_three_ways() -> None:
+    """Source: Eq. (44)-(47) -- the achieved norm of the unregularized error system from the dense
+    sweep (verify.sweep_norm) must be <= gamma (1 + 1e-3), match the Hamiltonian bisection the
+    route reports, and be below the bounded-real certificate's bound (certificate.py)."""
+    kp = random_kronecker_problem(4)
+    result = synthesize_kronecker(kp, search_rel_tol=1e-2)
+    dense = kp.to_filter_problem()
+    assert_bound_holds(dense, result)
+    assert result.diagnostics["certificate_bound"] <= result.gamma * (1 + 1e-3)
+    assert result.hinf_norm_verified <= result.diagnostics["certificate_bound"]
+    assert result.diagnostics["norm_lower_bound_dc"] <= result.hinf_norm_verified * (1 + 1e-9)
+
+
+def test_bounded_real_certificate_cannot_certify_below_the_norm() -> None:
+    """Source: the bounded-real lemma (certificate.py docstring) -- (BRL) at a level g implies
+    ||T||_inf <= g, so with the same P it must fail at 0.95 x the true norm (dense sweep) and
+    pass at the synthesis gamma."""
+    kp = random_kronecker_problem(5)
+    route, P = synthesize_structured(kp, search_rel_tol=1e-2)
+    dense = kp.to_filter_problem()
+    err = dense.error_system(route.K)
+    norm = sweep_norm(err.A_e, err.B_e, err.C_e).norm
+    assert bounded_real_certificate(dense, route.K, P, route.gamma).certified
+    assert not bounded_real_certificate(dense, route.K, P, 0.95 * norm).certified
