@@ -4,11 +4,31 @@ The filter with gain K designed on one model, run with the uncertain model (Eq. 
     x_hat_dot(t, xi) = (A_A(xi) - K C_A) x_hat + B_A(xi) u + K y,   w_hat(t, xi) = C_w zeta(t, xi).
 - `galerkin_analysis`: project Eq. (55) by Galerkin (Eq. 36-41) once, simulate it once (exact
   ZOH at the filter rate), and read mean and variance off the coefficients (Eq. 30-31).
-- `monte_carlo_analysis`: draw xi, discretize and simulate Eq. (55) per draw (process pool,
-  seeded, progress bar); draws whose A_A(xi) - K C_A is unstable are counted and left out of
-  the statistics (about 0.3 % of Gaussian draws for the nominal MTD filter: a plain variance
-  would explode on them).
+- `monte_carlo_analysis`: draw xi, simulate Eq. (55) per draw (exact ZOH; all draws of a chunk
+  at once in modal coordinates, process pool, seeded, progress bar) and return the sample
+  variance with the standard error of each metric. Draws whose A_A(xi) - K C_A is unstable are
+  counted and, by default, left out of the statistics.
 Inputs u, y are the perturbation sequences the runtime feeds the filter, shape (T, n_u), (T, n_y).
+
+What the comparison of the two can and cannot show (measured on `synthetic_flight`, the nominal
+Riccati gain of onboard/data/mtd_nominal.npz, uncertain A(7,7), A(9,7), A(11,7)):
+- Gaussian xi (hermite, the paper's case): the metrics are dominated by the tails. Draws
+  near the stability boundary of A(xi) - K C (41 of 400 000 are past it) carry the variance:
+  the single largest of 2 000 draws holds 17 % of the average variance, the top 20 hold 50 %.
+  The jackknife standard error of a 2 000-draw Monte Carlo is then ~8 % of the metric (even
+  16 384 scrambled-Sobol draws leave 3-5 %), so a 5 % comparison cannot be resolved; and the
+  Hermite expansion converges slowly to a tail-dominated function: w_N average variance vs a
+  16 384-draw stable-draw QMC: p = 2 -25 %, p = 3 -13 %, p = 4 -5 %, p = 5 +4 %; at p = 6
+  the Galerkin system itself is unstable (its Gauss nodes reach |xi| ~ 4, where
+  A(xi) - K C is). None of this is a defect of either method: the Gaussian model puts
+  probability on unstable filters.
+- Uniform xi with the same sigma (legendre, xi_k on [-1, 1] scaled by sqrt(3) sigma_k; no
+  draw unstable): both are well defined and converge. Plain Monte Carlo with 2 000 draws still
+  has a ~5.5 % standard error on these metrics (a 5 % test against it is a coin flip), the
+  randomized QMC (8 scramblings x 256 Sobol points) ~0.3 %. gPC vs that QMC: p = 1 -30 %,
+  p = 2 -7 %, p = 3 -1.4 %, p = 4 -0.3 %, p = 5 -0.05 %: order 3 is needed for 5 %.
+- The cross-track (E) wind estimate has zero variance: the uncertain entries are longitudinal
+  and the nominal design is decoupled; relative errors of it are meaningless.
 """
 
 from __future__ import annotations
@@ -25,6 +45,8 @@ from offline_synth.errors import ConfigError, SynthesisError
 from offline_synth.gpc import Basis, galerkin_system, make_basis, unstack, variance
 from offline_synth.synth import Design
 
+METRIC_NAMES = ("max", "rms", "avg")
+
 
 @dataclass(frozen=True)
 class VarianceSeries:
@@ -36,19 +58,22 @@ class VarianceSeries:
     n_samples: int = 0
     n_unstable: int = 0
     seed: int | None = None
+    metric_stderr: np.ndarray | None = None  # (3 metrics, 3 components), Monte Carlo only
 
     @property
     def unstable_fraction(self) -> float:
         return self.n_unstable / self.n_samples if self.n_samples else 0.0
 
     def metrics(self) -> dict[str, list[float]]:
-        """Table 4's metrics of each component: max, RMS and average variance."""
-        v = self.var_m2ps2
-        return {
-            "max": [float(x) for x in v.max(axis=0)],
-            "rms": [float(x) for x in np.sqrt((v**2).mean(axis=0))],
-            "avg": [float(x) for x in v.mean(axis=0)],
-        }
+        """Table 4's metrics of each component: max, RMS and average variance over time."""
+        m = _metric_array(self.var_m2ps2)
+        return {name: [float(x) for x in m[i]] for i, name in enumerate(METRIC_NAMES)}
+
+    def metrics_stderr(self) -> dict[str, list[float]] | None:
+        """Standard error of each metric (Monte Carlo sampling error), or None."""
+        if self.metric_stderr is None:
+            return None
+        return {name: [float(x) for x in self.metric_stderr[i]] for i, name in enumerate(METRIC_NAMES)}
 
 
 @dataclass(frozen=True)
@@ -175,69 +200,165 @@ def galerkin_analysis(
     return VarianceSeries("galerkin", wind[:, 0, :].copy(), variance(wind, basis))
 
 
-McJob = tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray, np.ndarray, float, list[int]]
+_COND_MAX = 1e8  # eigenvector condition number above which a draw takes the direct route
+_TIME_BLOCK = 128  # steps of forcing precomputed per GEMM
+_CHUNK_DRAWS = 500  # draws simulated together
+_GROUPS = 20  # independent groups of random draws, for the jackknife standard error
+_SOBOL_REPLICATES = 8  # independent scramblings of the Sobol sequence (randomized QMC error)
 
-_TIME_BLOCK = 256  # steps of forcing precomputed per GEMM
-_CHUNK_DRAWS = 250  # draws simulated together (measured fastest on this machine)
+
+@dataclass(frozen=True)
+class _McJob:
+    Acl0: np.ndarray
+    Bin: np.ndarray
+    terms: list[np.ndarray]
+    xis: np.ndarray  # (d, n_xi)
+    groups: np.ndarray  # (d,) int, replicate group of each draw
+    n_groups: int
+    inputs: np.ndarray  # (T, m)
+    dt: float
+    wind_idx: list[int]
+    w_ref: np.ndarray  # (T, 3) nominal (xi = 0) wind estimate, subtracted before summing
+    include_unstable: bool
 
 
-def _mc_chunk(args: McJob) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Simulate Eq. (55) for a batch of draws at once: x_d[k+1] = Phi_d x_d[k] + Gamma_d v[k].
+@dataclass(frozen=True)
+class _McSums:
+    s1: np.ndarray  # (G, T, 3) sums of (w - w_ref) over the used draws of each group
+    s2: np.ndarray  # (G, T, 3) sums of (w - w_ref)^2
+    n_used: np.ndarray  # (G,) draws in the statistics
+    n_unstable: int  # draws with A(xi) - K C unstable (left out unless include_unstable)
+    n_direct: int  # draws simulated by the direct route (ill-conditioned eigenvectors)
 
-    Returns the per-step sums of w and w^2 over the stable draws, and the stable/unstable counts.
-    The forcing Gamma_d v[k] of a block of steps is one GEMM; the recursion is a batched matmul.
+
+def _simulate_direct(A: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: float,
+                     wind_idx: list[int]) -> np.ndarray:
+    """Wind estimate (T, 3) of x[k+1] = Phi x[k] + Gamma v[k] (exact ZOH by expm), out[k] = x[k+1]."""
+    Phi, Gam = zoh(A, Bin, dt)
+    return _simulate(Phi, Gam, inputs)[:, wind_idx]
+
+
+def _simulate_modal(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: float,
+                    wind_idx: list[int]) -> np.ndarray:
+    """Wind estimates (T, d, 3) of d draws at once in modal coordinates.
+
+    A = V diag(lam) V^-1 (diagonalizable) gives the exact ZOH
+        Phi = V diag(e^{lam dt}) V^-1,  Gamma = V diag((e^{lam dt} - 1) / lam) V^-1 B,
+    so with x = V z every mode is a first-order recursion z_i[k+1] = e^{lam_i dt} z_i[k] + g_i[k],
+    g = diag((e^{lam dt} - 1)/lam) V^-1 B v[k]; the wind is Re(C_w V z). The per-step work is an
+    elementwise complex multiply-add over (d, n) instead of d dense (n, n) products; the forcing
+    of a block of steps is one real GEMM whose output is read as complex in place.
     """
-    Acl0, Bin, terms, xis, inputs, dt, wind_idx = args
-    n_draws = xis.shape[0]
+    d, n = lam.shape
     T = inputs.shape[0]
-    Phis, Gams = [], []
-    for i in range(n_draws):
-        A = Acl0 + sum((x * Tk for x, Tk in zip(xis[i], terms)), np.zeros_like(Acl0))
-        if np.max(np.linalg.eigvals(A).real) >= 0.0:
-            continue
-        Phi, Gam = zoh(A, Bin, dt)
-        Phis.append(Phi)
-        Gams.append(Gam)
-    stable = len(Phis)
-    s1 = np.zeros((T, 3))
-    s2 = np.zeros((T, 3))
-    if stable:
-        n = Acl0.shape[0]
-        P = np.stack(Phis)  # (d, n, n)
-        G_flat = np.stack(Gams).reshape(stable * n, -1)  # (d n, m)
-        x = np.zeros((stable, n, 1))
-        for k0 in range(0, T, _TIME_BLOCK):
-            block = inputs[k0 : k0 + _TIME_BLOCK]
-            forcing = (G_flat @ block.T).reshape(stable, n, block.shape[0])  # (d, n, Tb)
-            for kk in range(block.shape[0]):
-                x = P @ x + forcing[:, :, kk : kk + 1]
-                w = x[:, wind_idx, 0]
-                s1[k0 + kk] = w.sum(axis=0)
-                s2[k0 + kk] = (w * w).sum(axis=0)
-    return s1, s2, stable, n_draws - stable
+    ldt = lam * dt
+    small = np.abs(ldt) < 1e-8
+    phi1 = np.where(small, dt * (1.0 + 0.5 * ldt), np.expm1(ldt) / np.where(small, 1.0, lam))
+    lam_d = np.exp(ldt)  # (d, n)
+    Gm = phi1[:, :, None] * np.linalg.solve(V, np.broadcast_to(Bin, (d, *Bin.shape)))  # (d, n, m)
+    # (m, d n 2) real: input -> interleaved (Re, Im) of every mode of every draw
+    G_pair = np.ascontiguousarray(np.stack([Gm.real, Gm.imag], axis=-1).transpose(2, 0, 1, 3))
+    G_pair = G_pair.reshape(Gm.shape[2], d * n * 2)
+    CV = V[:, wind_idx, :]  # (d, 3, n): Re(CV z) = [Re CV, -Im CV] . [Re z, Im z]
+    W = np.ascontiguousarray(np.stack([CV.real, -CV.imag], axis=-1).reshape(d, 3, 2 * n).transpose(0, 2, 1))
+    out = np.empty((T, d, 3))
+    z = np.zeros((d, n), dtype=np.complex128)
+    for k0 in range(0, T, _TIME_BLOCK):
+        block = inputs[k0 : k0 + _TIME_BLOCK]
+        tb = block.shape[0]
+        g = (block @ G_pair).view(np.complex128).reshape(tb, d, n)
+        for kk in range(tb):  # g[kk] <- z[k0 + kk + 1], in place
+            z *= lam_d
+            z += g[kk]
+            g[kk] = z
+        Zf = g.view(np.float64).reshape(tb, d, 2 * n)
+        out[k0 : k0 + tb] = np.matmul(Zf.transpose(1, 0, 2), W).transpose(1, 0, 2)
+    return out
 
 
-def _draws(family: str, n_samples: int, n_xi: int, rng: np.random.Generator, sampler: str) -> np.ndarray:
-    """Standard variables xi (Gaussian for hermite, uniform on [-1, 1] for legendre).
+def _mc_chunk(job: _McJob) -> _McSums:
+    """Simulate Eq. (55) for a batch of draws: x_d[k+1] = Phi_d x_d[k] + Gamma_d v[k].
 
-    sampler "random": i.i.d. draws; "sobol": a scrambled Sobol sequence (seeded from rng) mapped
-    through the inverse CDF, a quasi-Monte Carlo with a smaller error for smooth statistics.
+    One batched eigendecomposition of A(xi_d) - K C gives the stability test and the modal
+    simulation (`_simulate_modal`); draws whose eigenvector matrix is ill-conditioned
+    (cond > _COND_MAX, near-defective) are simulated by the direct route (expm ZOH). Returns
+    the per-group sums of w - w_ref and (w - w_ref)^2 over the used draws.
+    """
+    d = job.xis.shape[0]
+    T = job.inputs.shape[0]
+    A = job.Acl0[None, :, :] + np.einsum("dk,kij->dij", job.xis, np.stack(job.terms))
+    lam, V = np.linalg.eig(A)
+    unstable = lam.real.max(axis=1) >= 0.0
+    use = np.ones(d, dtype=bool) if job.include_unstable else ~unstable
+    cond = np.linalg.cond(V)
+    modal = use & np.isfinite(cond) & (cond < _COND_MAX)
+    direct = use & ~modal
+    G = job.n_groups
+    s1 = np.zeros((G, T, 3))
+    s2 = np.zeros((G, T, 3))
+    if modal.any():
+        dev = _simulate_modal(lam[modal], V[modal], job.Bin, job.inputs, job.dt, job.wind_idx)
+        dev -= job.w_ref[:, None, :]
+        onehot = np.zeros((dev.shape[1], G))
+        onehot[np.arange(dev.shape[1]), job.groups[modal]] = 1.0
+        dt3 = np.ascontiguousarray(dev.transpose(0, 2, 1))  # (T, 3, d)
+        s1 += (dt3 @ onehot).transpose(2, 0, 1)
+        s2 += ((dt3 * dt3) @ onehot).transpose(2, 0, 1)
+    for i in np.flatnonzero(direct):
+        dev1 = _simulate_direct(A[i], job.Bin, job.inputs, job.dt, job.wind_idx) - job.w_ref
+        s1[job.groups[i]] += dev1
+        s2[job.groups[i]] += dev1**2
+    n_used = np.bincount(job.groups[use], minlength=G)
+    return _McSums(s1, s2, n_used, int(unstable.sum()), int(direct.sum()))
+
+
+def _draws(
+    family: str, n_samples: int, n_xi: int, rng: np.random.Generator, sampler: str
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Standard variables xi (Gaussian for hermite, uniform on [-1, 1] for legendre), with the
+    replicate group of each draw and the number of groups.
+
+    sampler "random": i.i.d. draws, assigned round-robin to _GROUPS groups (for the jackknife);
+    "sobol": _SOBOL_REPLICATES independently scrambled Sobol sequences (seeded from rng) of
+    n_samples / R points each, mapped through the inverse CDF -- a randomized quasi-Monte
+    Carlo with a much smaller error for smooth statistics; each scrambling is one group.
     """
     if sampler == "random":
         if family == "legendre":
-            return rng.uniform(-1.0, 1.0, (n_samples, n_xi))
-        return rng.standard_normal((n_samples, n_xi))
+            xis = rng.uniform(-1.0, 1.0, (n_samples, n_xi))
+        else:
+            xis = rng.standard_normal((n_samples, n_xi))
+        return xis, np.arange(n_samples) % _GROUPS, min(_GROUPS, n_samples)
     if sampler != "sobol":
         raise ConfigError(f"unknown sampler {sampler!r} (random, sobol)")
     from scipy.stats import norm, qmc
 
-    seed = int(rng.integers(0, 2**63 - 1))
-    with warnings.catch_warnings():  # balance is best at powers of 2; any n is still valid
-        warnings.filterwarnings("ignore", message=".*balance properties of Sobol")
-        unit = qmc.Sobol(d=n_xi, scramble=True, seed=seed).random(n_samples)
+    reps = min(_SOBOL_REPLICATES, n_samples)
+    sizes = [len(s) for s in np.array_split(np.arange(n_samples), reps)]
+    parts = []
+    for size in sizes:
+        seed = int(rng.integers(0, 2**63 - 1))
+        with warnings.catch_warnings():  # balance is best at powers of 2; any n is still valid
+            warnings.filterwarnings("ignore", message=".*balance properties of Sobol")
+            parts.append(qmc.Sobol(d=n_xi, scramble=True, seed=seed).random(size))
+    unit = np.vstack(parts)
+    groups = np.repeat(np.arange(reps), sizes)
     if family == "legendre":
-        return 2.0 * unit - 1.0
-    return np.asarray(norm.ppf(np.clip(unit, 1e-16, 1.0 - 1e-16)))
+        return 2.0 * unit - 1.0, groups, reps
+    return np.asarray(norm.ppf(np.clip(unit, 1e-16, 1.0 - 1e-16))), groups, reps
+
+
+def _variance_from_sums(s1: np.ndarray, s2: np.ndarray, n: int, w_ref: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and unbiased variance from shifted sums (the shift w_ref avoids cancellation)."""
+    dmean = s1 / n
+    var = (s2 - n * dmean**2) / (n - 1)
+    return w_ref + dmean, np.maximum(var, 0.0)
+
+
+def _metric_array(var: np.ndarray) -> np.ndarray:
+    """(3 metrics, 3 components): max, RMS, average of the variance over time (Table 4)."""
+    return np.stack([var.max(axis=0), np.sqrt((var**2).mean(axis=0)), var.mean(axis=0)])
 
 
 def monte_carlo_analysis(
@@ -252,27 +373,41 @@ def monte_carlo_analysis(
     workers: int | None = None,
     progress: bool = False,
     sampler: str = "random",
+    include_unstable: bool = False,
 ) -> VarianceSeries:
     """Monte Carlo of Eq. (55) over xi (Gaussian or uniform, per the design's family).
 
     workers: processes (default min(cpu count, 8)); 1 runs in this process. sampler: "random"
-    (i.i.d.) or "sobol" (scrambled quasi-Monte Carlo), see `_draws`.
+    (i.i.d.) or "sobol" (randomized quasi-Monte Carlo), see `_draws`. include_unstable: keep the
+    draws whose A(xi) - K C is unstable in the statistics (they are finite over a finite run;
+    this is the quantity the Hermite gPC expansion approximates) instead of leaving them out.
+    The result carries the standard error of each metric: the jackknife over _GROUPS groups of
+    i.i.d. draws, or the spread of the independently scrambled Sobol replicates.
     """
     if n_samples < 2:
         raise ConfigError(f"Monte Carlo needs at least 2 draws, got {n_samples}")
     Acl0, Bin, terms = _closed_loop_blocks(design, K)
     n_xi = len(terms)
-    xis = _draws(design.config.family, n_samples, n_xi, rng, sampler)
+    if n_xi == 0:
+        raise ConfigError("Monte Carlo needs an uncertain design (no xi in a nominal design)")
+    xis, groups, n_groups = _draws(design.config.family, n_samples, n_xi, rng, sampler)
     inputs = np.hstack([u, y])
+    dt = 1.0 / rate_hz
     wind_idx = list(design.aug.wind_state_indices)
+    w_ref = _simulate_direct(Acl0, Bin, inputs, dt, wind_idx)
     workers = workers or min(os.cpu_count() or 1, 8)
-    # chunks of <= _CHUNK_DRAWS draws: the batched (d, n, n) recursion stays in cache
-    n_chunks = max(workers * 2, -(-n_samples // _CHUNK_DRAWS))
-    chunks = np.array_split(xis, min(n_samples, n_chunks))
-    jobs = [(Acl0, Bin, terms, c, inputs, 1.0 / rate_hz, wind_idx) for c in chunks if len(c)]
+    n_chunks = max(workers * 2 if workers > 1 else 1, -(-n_samples // _CHUNK_DRAWS))
+    bounds = np.array_split(np.arange(n_samples), min(n_samples, n_chunks))
+    jobs = [
+        _McJob(Acl0, Bin, terms, xis[b], groups[b], n_groups, inputs, dt, wind_idx, w_ref,
+               include_unstable)
+        for b in bounds if len(b)
+    ]  # fmt: skip
     T = inputs.shape[0]
-    s1, s2 = np.zeros((T, 3)), np.zeros((T, 3))
-    n_stable = n_unstable = 0
+    s1 = np.zeros((n_groups, T, 3))
+    s2 = np.zeros((n_groups, T, 3))
+    n_used = np.zeros(n_groups, dtype=np.int64)
+    n_unstable = 0
     bar = None
     if progress:
         from tqdm import tqdm
@@ -281,22 +416,53 @@ def monte_carlo_analysis(
     pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
     try:
         results = pool.map(_mc_chunk, jobs) if pool is not None else map(_mc_chunk, jobs)
-        for job, (a, b, st, un) in zip(jobs, results):
-            s1 += a
-            s2 += b
-            n_stable += st
-            n_unstable += un
+        for job, res in zip(jobs, results):
+            s1 += res.s1
+            s2 += res.s2
+            n_used += res.n_used
+            n_unstable += res.n_unstable
             if bar is not None:
-                bar.update(len(job[3]))
+                bar.update(len(job.xis))
     finally:
         if pool is not None:
             pool.shutdown()
         if bar is not None:
             bar.close()
-    if n_stable < 2:
+    n_tot = int(n_used.sum())
+    if n_tot < 2:
         raise SynthesisError(
-            f"Monte Carlo: only {n_stable} of {n_samples} draws give a stable A(xi) - K C"
+            f"Monte Carlo: only {n_tot} of {n_samples} draws give a stable A(xi) - K C"
         )
-    mean = s1 / n_stable
-    var = (s2 - n_stable * mean**2) / (n_stable - 1)
-    return VarianceSeries("monte_carlo", mean, var, n_samples, n_unstable)
+    mean, var = _variance_from_sums(s1.sum(axis=0), s2.sum(axis=0), n_tot, w_ref)
+    stderr = _metric_stderr(s1, s2, n_used, w_ref, sampler)
+    return VarianceSeries("monte_carlo", mean, var, n_samples, n_unstable, None, stderr)
+
+
+def _metric_stderr(s1: np.ndarray, s2: np.ndarray, n_used: np.ndarray, w_ref: np.ndarray,
+                   sampler: str) -> np.ndarray | None:
+    """Standard error (3 metrics, 3 components) of the metrics of the pooled variance.
+
+    random: delete-one-group jackknife, se^2 = (G-1)/G sum_g (theta_(-g) - mean)^2;
+    sobol: replicate estimates theta_g of each scrambling, se = std(theta_g) / sqrt(R).
+    """
+    G = s1.shape[0]
+    ok = n_used >= 2 if sampler == "sobol" else np.ones(G, dtype=bool)
+    if ok.sum() < 2:
+        return None
+    S1, S2, N = s1.sum(axis=0), s2.sum(axis=0), int(n_used.sum())
+    thetas = []
+    for g in np.flatnonzero(ok):
+        if sampler == "sobol":
+            a, b, n = s1[g], s2[g], int(n_used[g])
+        else:
+            a, b, n = S1 - s1[g], S2 - s2[g], N - int(n_used[g])
+        if n < 2:
+            continue
+        thetas.append(_metric_array(_variance_from_sums(a, b, n, w_ref)[1]))
+    th = np.array(thetas)
+    k = th.shape[0]
+    if k < 2:
+        return None
+    if sampler == "sobol":
+        return np.asarray(th.std(axis=0, ddof=1) / np.sqrt(k))
+    return np.asarray(np.sqrt((k - 1) / k * ((th - th.mean(axis=0)) ** 2).sum(axis=0)))
