@@ -1,25 +1,40 @@
 #!/usr/bin/env python3
-"""Onboard runtime benchmarks (issue #5; results in BENCHMARKS.md). Each figure is a ratio against
-a baseline measured in the same run.
+"""Onboard runtime benchmarks (issue #5; results go to BENCHMARKS.md). Prints a markdown table.
 
-1. filter step (WindFilter.step of the shipped gPC gain, 150 states) vs a bare numpy matvec of
-   the same matrices (Phi x + Gamma_u du + Gamma_y dy, then Z_map x)      goal <= 3x
-2. replay of a 10-minute sitl tlog (`python -m onboard replay`, in-process pipeline) vs
-   pymavlink's bare parse of the same file                                goal >= 0.7x
-   and in multiples of real time                                          goal >= 200x
-3. live latency, datagram sent -> CSV row read from the runtime's stdout, over UDP loopback,
-   at the 50 Hz step rate                                                 goal p99 <= 5 ms
-4. resident memory (VmHWM) and import time of `python -m onboard`, which must not import scipy
-   or cvxpy                                                              goals <= 100 MB, <= 0.6 s
+1. filter step: ``WindFilter.step`` of the shipped gPC gain (150 states) against a bare numpy
+   matvec of the same matrices (Phi x + Gamma_u du + Gamma_y dy, then Z_map x)   goal <= 3x
+2. replay of a 10-minute sitl tlog (``python -m sitl fly --scenario passes --duration 600``)
+   through the ``replay`` command's code, in-process (``onboard.cli.main``: tlog reader,
+   decoder, estimator, asyncio pipeline, CSV sink) against pymavlink's bare parse of the
+   same file (``mavutil.mavlink_connection(...).recv_match()`` until the end)  goal >= 0.7x
+   and in multiples of real time (flight seconds per replay second)          goal >= 200x
+3. live latency: a real ``python -m onboard run --connect udpin:...`` subprocess fed a
+   PX4-like 50 Hz stream over UDP loopback; from sending the datagram that completes a step
+   to the bench reading that step's CSV row from the runtime's stdout (an upper bound on
+   datagram arrival -> row written: it adds the pipe and the bench's own wake-up)
+                                                                              goal p99 <= 5 ms
+4. footprint of ``python -m onboard``: peak RSS (VmHWM) of the replay of the 10-minute tlog
+   and of the live run; import time (``-X importtime``, cumulative, of the modules the
+   ``replay`` and ``run`` commands import); scipy / cvxpy must not be in sys.modules after
+   a replay                                                            goals <= 100 MB, <= 0.6 s
 
-  python bench/bench_onboard.py [--minutes 10] [--skip-live]
+Times are CPU time of the measuring process (``time.process_time``) unless marked wall: the
+machine may be shared, and CPU time is what the runtime needs; each figure is the best of
+``--reps`` runs, and ratios are taken between figures measured in the same run.
+
+  python bench/bench_onboard.py [--minutes 10] [--tlog FILE] [--reps 2] [--skip-live]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
+import io
 import os
 import platform
+import re
+import select
 import socket
 import subprocess
 import sys
@@ -27,163 +42,326 @@ import tempfile
 import time
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+HEAVY = ("scipy", "cvxpy", "offline_synth", "sitl")
 
-def bench_step(n: int = 20000) -> dict[str, float]:
+
+def _cpu() -> float:
+    return time.process_time()
+
+
+# ------------------------------------------------------------------------ 1. filter step
+def bench_step(n: int = 20000, reps: int = 3) -> dict[str, float]:
     from onboard.filter import WindFilter
     from onboard.gain_file import read_gain_file
 
-    gain = read_gain_file(resources.files("onboard").joinpath("data/mtd_gpc.npz"))
+    gain = read_gain_file(str(resources.files("onboard").joinpath("data/mtd_gpc.npz")))
     f = WindFilter(gain)
     rng = np.random.default_rng(0)
     du = rng.standard_normal((n, gain.n_u)) * 1e-3
     dy = rng.standard_normal((n, gain.n_y)) * 1e-3
-    t0 = time.perf_counter()
-    for k in range(n):
-        f.step(du[k], dy[k])
-    t_step = (time.perf_counter() - t0) / n
     Phi, Gu, Gy, Z = gain.Phi, gain.Gamma_u, gain.Gamma_y, gain.Z_map
-    x = np.zeros(gain.n_states)
-    t0 = time.perf_counter()
-    for k in range(n):
-        x = Phi @ x + Gu @ du[k] + Gy @ dy[k]
-        _ = Z @ x
-    t_bare = (time.perf_counter() - t0) / n
-    return {"step_us": t_step * 1e6, "bare_matvec_us": t_bare * 1e6, "ratio": t_step / t_bare}
+    t_step = t_bare = float("inf")
+    for _ in range(reps):
+        f.reset()
+        t0 = _cpu()
+        for k in range(n):
+            f.step(du[k], dy[k])
+        t_step = min(t_step, (_cpu() - t0) / n)
+        x = np.zeros(gain.n_states)
+        t0 = _cpu()
+        for k in range(n):
+            x = Phi @ x + Gu @ du[k] + Gy @ dy[k]
+            _ = Z @ x
+        t_bare = min(t_bare, (_cpu() - t0) / n)
+    return {"step_us": t_step * 1e6, "bare_us": t_bare * 1e6, "ratio": t_step / t_bare,
+            "n_states": float(gain.n_states)}  # fmt: skip
 
 
+# ------------------------------------------------------------------------ 2. replay
 def make_tlog(minutes: float, path: Path) -> None:
     subprocess.run([sys.executable, "-m", "sitl", "fly", "--scenario", "passes", "--duration",
                     str(60 * minutes), "--tlog", str(path), "--turbulence", "moderate"],
                    check=True, capture_output=True)  # fmt: skip
 
 
-def bench_replay(tlog: Path, minutes: float) -> dict[str, float]:
+def _pymavlink_parse(tlog: Path) -> tuple[int, float, float]:
     from pymavlink import mavutil
 
-    t0 = time.perf_counter()
+    w0, t0 = time.perf_counter(), _cpu()
     m = mavutil.mavlink_connection(str(tlog), dialect="common")
     n = 0
     while m.recv_match() is not None:
         n += 1
-    t_pymav = time.perf_counter() - t0
+    m.close()
+    return n, _cpu() - t0, time.perf_counter() - w0
+
+
+def _replay_in_process(tlog: Path, out: Path) -> tuple[float, float]:
+    import onboard.cli
+
+    w0, t0 = time.perf_counter(), _cpu()
+    with contextlib.redirect_stderr(io.StringIO()):
+        rc = onboard.cli.main(["replay", str(tlog), "--out", str(out)])
+    cpu, wall = _cpu() - t0, time.perf_counter() - w0
+    if rc != 0:
+        raise SystemExit(f"bench: replay of {tlog} exited {rc}")
+    return cpu, wall
+
+
+def bench_replay(tlog: Path, reps: int) -> dict[str, float]:
+    for mod in ("onboard.cli", "onboard.pipeline", "onboard.sources.tlog", "onboard.sinks.csv_sink"):
+        importlib.import_module(mod)  # before timing (imports are item 4)
+
+    pm_cpu = pm_wall = rp_cpu = rp_wall = float("inf")
+    n = 0
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "onboard", "replay", str(tlog), "--out",
-                        str(Path(tmp) / "e.csv")], check=True, capture_output=True)  # fmt: skip
-        t_replay_proc = time.perf_counter() - t0
-    # the same, minus interpreter start-up and imports (measured separately)
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import onboard.cli, onboard.pipeline"], check=True)
-    t_start = time.perf_counter() - t0
-    t_replay = t_replay_proc - t_start
-    return {"messages": n, "pymavlink_parse_s": t_pymav, "replay_s": t_replay,
-            "replay_process_s": t_replay_proc, "ratio_vs_pymavlink": t_pymav / t_replay,
-            "x_real_time": 60 * minutes / t_replay}  # fmt: skip
+        for _ in range(reps):  # interleaved, so both see the same machine load
+            n, c, w = _pymavlink_parse(tlog)
+            pm_cpu, pm_wall = min(pm_cpu, c), min(pm_wall, w)
+            c, w = _replay_in_process(tlog, Path(tmp) / "e.csv")
+            rp_cpu, rp_wall = min(rp_cpu, c), min(rp_wall, w)
+        times = np.loadtxt(Path(tmp) / "e.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)
+        rows = times.size
+        flight_s = float(times[-1] - times[0]) + 0.02  # rows are the 50 Hz filter steps
+    return {"messages": float(n), "rows": float(rows), "flight_s": flight_s,
+            "pymavlink_cpu_s": pm_cpu, "pymavlink_wall_s": pm_wall,
+            "replay_cpu_s": rp_cpu, "replay_wall_s": rp_wall,
+            "ratio_cpu": pm_cpu / rp_cpu, "ratio_wall": pm_wall / rp_wall,
+            "x_real_time_cpu": flight_s / rp_cpu, "x_real_time_wall": flight_s / rp_wall}  # fmt: skip
 
 
-def bench_live(seconds: float = 20.0) -> dict[str, float]:
-    """Drive a real `onboard run` with a synthetic PX4-like stream; time datagram -> row."""
+def replay_footprint(tlog: Path) -> tuple[float, list[str]]:
+    """Peak RSS (MB) of a replay process (`onboard.cli.main(["replay", ...])`, what
+    `python -m onboard replay` runs) and the heavy modules in its sys.modules at the end."""
+    code = ("import sys, io, contextlib, onboard.cli\n"
+            "with contextlib.redirect_stderr(io.StringIO()):\n"
+            f"    rc = onboard.cli.main(['replay', {str(tlog)!r}, '--out', {os.devnull!r}])\n"
+            f"print(rc, ','.join(m for m in {HEAVY!r} if m in sys.modules) or '-')")  # fmt: skip
+    p = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-c", code],
+                       capture_output=True, text=True, check=True)  # fmt: skip
+    rc, bad = p.stdout.split()
+    if rc != "0":
+        raise SystemExit(f"bench: replay exited {rc}")
+    rss = float("nan")
+    for line in p.stderr.splitlines():
+        if "Maximum resident set size" in line:
+            rss = float(line.split()[-1]) / 1024
+    return rss, ([] if bad == "-" else bad.split(","))
+
+
+# ------------------------------------------------------------------------ 3. live latency
+def _vm_hwm_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
+def bench_live(seconds: float = 30.0) -> dict[str, float]:
+    """Drive a real `onboard run` (shipped gPC gain) with a synthetic PX4-like stream."""
     os.environ["MAVLINK20"] = "1"
     from pymavlink.dialects.v20 import common as mav
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    gain = str(resources.files("onboard").joinpath("data/mtd_nominal.npz"))
     proc = subprocess.Popen([sys.executable, "-m", "onboard", "run", "--connect",
-                             f"udpin:127.0.0.1:{port}", "--gain", gain, "--out", "-",
-                             "--no-request-streams"],
+                             f"udpin:127.0.0.1:{port}", "--out", "-", "--no-request-streams"],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0)  # fmt: skip
-    time.sleep(2.0)
+    assert proc.stdout is not None
+    fd = proc.stdout.fileno()
+    pending = bytearray()
+
+    def read_line(timeout_s: float) -> bytes | None:
+        deadline = time.perf_counter() + timeout_s
+        while b"\n" not in pending:
+            left = deadline - time.perf_counter()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                return None
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                return None
+            pending.extend(chunk)
+        i = pending.index(b"\n")
+        line = bytes(pending[: i + 1])
+        del pending[: i + 1]
+        return line
+
+    header = read_line(60.0)  # written once the sinks are open
+    if header is None or not header.startswith(b"time_s,"):
+        proc.kill()
+        raise SystemExit("bench: onboard run did not start")
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tx.connect(("127.0.0.1", port))
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
 
-    class Buf:
-        def __init__(self) -> None:
-            self.b = b""
+    def send(msg: Any) -> None:
+        with contextlib.suppress(ConnectionRefusedError):  # ICMP: the endpoint is not open yet
+            tx.send(msg.pack(m))
+        m.seq = (m.seq + 1) % 256
 
-        def write(self, d: bytes) -> None:
-            self.b += d
-
-    buf = Buf()
-    m = mav.MAVLink(buf, srcSystem=1, srcComponent=1)
-
-    def send(msg) -> None:  # type: ignore[no-untyped-def]
-        buf.b = b""
-        m.send(msg)
-        tx.send(buf.b)
-
-    assert proc.stdout is not None
-    proc.stdout.readline()  # header
-    send(mav.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3))
-    lat = []
+    send(mav.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3))  # fixed wing, PX4
+    lat: list[float] = []
     n = int(seconds * 50)
-    for k in range(n):
-        t_us = 20_000 * (k + 1)
-        # position and actuators first, then the attitude sample that completes step k
-        send(mav.MAVLink_local_position_ned_message(t_us // 1000, 20.3 * t_us * 1e-6, 0, -76, 20.3, 0, 0))
-        if k % 5 == 0:
-            send(mav.MAVLink_servo_output_raw_message(t_us, 0, 1500, 1500, 1500, 1567, 1567, 0, 0, 0))
-        t_send = time.perf_counter()
-        send(mav.MAVLink_attitude_message(t_us // 1000, 0.0, 0.006, 0.0, 0.0, 0.0, 0.0))
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lat.append(time.perf_counter() - t_send)
-        time.sleep(max(0.0, 0.02 - (time.perf_counter() - t_send)))
-    proc.terminate()
-    proc.wait(10)
-    a = np.array(lat[50:]) * 1e3
+    period_us = 20_000
+    started = False  # the UDP endpoint opens after the sinks: send until rows come
+    try:
+        for k in range(1, 100 * n):
+            if len(lat) >= n:
+                break
+            t_us = period_us * k
+            # Straight and level at 20.3 m/s north. Position and actuators a little before
+            # step k; the attitude sample at t_k is the one that completes step k.
+            t_pre = t_us - 5_000
+            send(mav.MAVLink_local_position_ned_message(t_pre // 1000, 20.3 * t_pre * 1e-6, 0.0, -76.0,
+                                                        20.3, 0.0, 0.0))  # fmt: skip
+            if k % 5 == 1:
+                send(mav.MAVLink_servo_output_raw_message(t_pre, 0, 1500, 1500, 1500, 1567, 1567,
+                                                          0, 0, 0))  # fmt: skip
+            if k % 50 == 0:
+                send(mav.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3))
+            t_send = time.perf_counter()
+            send(mav.MAVLink_attitude_message(t_us // 1000, 0.0, 0.006, 0.0, 0.0, 0.0, 0.0))
+            line = read_line(0.5 if not started else 10.0)
+            if line is None:
+                if started:
+                    raise SystemExit("bench: onboard run stopped writing rows")
+                continue
+            if not started:  # rows of earlier steps may still be coming: skip them
+                started = True
+                while read_line(0.2) is not None:
+                    pass
+                continue
+            lat.append(time.perf_counter() - t_send)
+            time.sleep(max(0.0, 0.02 - (time.perf_counter() - t_send)))
+        hwm = _vm_hwm_mb(proc.pid)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        tx.close()
+    a = np.array(lat[50:]) * 1e3  # the first second: start-up
+    if a.size == 0:
+        raise SystemExit("bench: no rows from onboard run")
     return {"samples": float(a.size), "p50_ms": float(np.percentile(a, 50)),
-            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}  # fmt: skip
+            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "rss_mb": hwm}  # fmt: skip
 
 
-def bench_footprint() -> dict[str, float]:
-    code = ("import sys, time; t0=time.perf_counter(); import onboard.cli, onboard.pipeline; "
-            "dt=time.perf_counter()-t0; bad=[m for m in ('scipy','cvxpy','offline_synth','sitl') "
-            "if m in sys.modules]; print(dt, ','.join(bad) or '-')")  # fmt: skip
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    dt, bad = out.stdout.split()
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "pass"], check=True)
-    t_bare = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "onboard", "--help"], check=True, capture_output=True)
-    t_help = time.perf_counter() - t0
-    return {"import_s": float(dt), "python_startup_s": t_bare, "onboard_help_process_s": t_help,
-            "heavy_modules": bad}  # type: ignore[dict-item]  # fmt: skip
+# ------------------------------------------------------------------------ 4. footprint
+_IMPORT_CODE = "import onboard.cli, onboard.pipeline, onboard.sources.tlog, onboard.sources.live"
 
 
-def rss_of_replay(tlog: Path) -> float:
-    with tempfile.TemporaryDirectory() as tmp:
-        p = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-m", "onboard", "replay",
-                            str(tlog), "--out", str(Path(tmp) / "e.csv")],
-                           capture_output=True, text=True)  # fmt: skip
-    for line in p.stderr.splitlines():
-        if "Maximum resident set size" in line:
-            return float(line.split()[-1]) / 1024
-    return float("nan")
+def bench_imports(reps: int = 3) -> dict[str, Any]:
+    """-X importtime of what `replay`/`run` import, and the heavy modules after a replay."""
+    best = float("inf")
+    for _ in range(reps):
+        p = subprocess.run([sys.executable, "-X", "importtime", "-c", _IMPORT_CODE],
+                           capture_output=True, text=True, check=True)  # fmt: skip
+        total_us = 0
+        roots = set(_IMPORT_CODE.removeprefix("import ").split(", "))
+        for line in p.stderr.splitlines():
+            mt = re.match(r"import time:\s+\d+\s+\|\s+(\d+)\s+\|\s(\S+)$", line)
+            if mt and mt.group(2) in roots:  # top level: cumulative of each root import
+                total_us += int(mt.group(1))
+        best = min(best, total_us * 1e-6)
+    w = float("inf")
+    for _ in range(reps):
+        w0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"], check=True)
+        w1 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "onboard", "--help"], check=True, capture_output=True)
+        w = min(w, (time.perf_counter() - w1) - (w1 - w0))
+    return {"import_s": best, "help_minus_bare_python_wall_s": w}
+
+
+# ------------------------------------------------------------------------ report
+def machine() -> str:
+    model = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError, subprocess.CalledProcessError):
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name:"):
+                model = line.split(":", 1)[1].strip()
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return f"{model}, {os.cpu_count()} cores, load average {load:.1f} at start"
+
+
+def versions() -> str:
+    import pymavlink
+
+    pm = getattr(pymavlink, "__version__", None)
+    if pm is None:
+        from importlib.metadata import version
+
+        pm = version("pymavlink")
+    return f"python {platform.python_version()}, numpy {np.__version__}, pymavlink {pm}"
+
+
+def _row(what: str, measured: str, goal: str, ok: bool | None) -> str:
+    mark = "—" if ok is None else ("yes" if ok else "**no**")
+    return f"| {what} | {measured} | {goal} | {mark} |"
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--minutes", type=float, default=10.0, help="length of the sitl flight")
+    ap.add_argument("--tlog", type=Path, help="use this tlog instead of flying sitl")
+    ap.add_argument("--reps", type=int, default=2, help="repetitions (best is kept)")
+    ap.add_argument("--live-s", type=float, default=30.0, help="seconds of live stream")
     ap.add_argument("--skip-live", action="store_true")
     args = ap.parse_args()
-    print(f"# {time.strftime('%Y-%m-%d')} {platform.machine()} {os.cpu_count()} cpus, "
-          f"python {platform.python_version()}")  # fmt: skip
-    print("step", bench_step())
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    head = [f"Onboard runtime benchmark, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}",
+            "", f"Machine: {machine()}; {versions()}. CPU time unless marked wall; best of "
+            f"{args.reps}.", ""]  # fmt: skip
+    print("\n".join(head), file=sys.stderr, flush=True)
+    rows = ["| figure | measured | goal | met |", "|---|---|---|---|"]
+    st = bench_step(reps=max(args.reps, 3))
+    rows.append(_row(f"filter step ({st['n_states']:.0f} states) vs bare numpy matvec",
+                     f"{st['step_us']:.1f} µs vs {st['bare_us']:.1f} µs = {st['ratio']:.2f}×",
+                     "≤ 3×", st["ratio"] <= 3.0))  # fmt: skip
+    print(rows[-1], file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        tlog = Path(tmp) / "flight.tlog"
-        make_tlog(args.minutes, tlog)
-        print("replay", bench_replay(tlog, args.minutes))
-        print("replay peak RSS MB", round(rss_of_replay(tlog), 1))
-    print("footprint", bench_footprint())
+        tlog = args.tlog
+        if tlog is None:
+            tlog = Path(tmp) / "flight.tlog"
+            make_tlog(args.minutes, tlog)
+        rp = bench_replay(tlog, args.reps)
+        what = f"{rp['flight_s']:.0f} s sitl tlog, {rp['messages']:.0f} messages, {rp['rows']:.0f} rows"
+        rows.append(_row(f"replay vs pymavlink bare parse ({what})",
+                         f"{rp['replay_cpu_s']:.2f} s vs {rp['pymavlink_cpu_s']:.2f} s = "
+                         f"{rp['ratio_cpu']:.2f}× (wall {rp['replay_wall_s']:.2f} s vs "
+                         f"{rp['pymavlink_wall_s']:.2f} s = {rp['ratio_wall']:.2f}×)",
+                         "≥ 0.7×", rp["ratio_cpu"] >= 0.7))  # fmt: skip
+        rows.append(_row("replay, multiples of real time",
+                         f"{rp['x_real_time_cpu']:.0f}× (wall {rp['x_real_time_wall']:.0f}×)",
+                         "≥ 200×", rp["x_real_time_cpu"] >= 200))  # fmt: skip
+        print("\n".join(rows[-2:]), file=sys.stderr, flush=True)
+        rss, bad = replay_footprint(tlog)
+        rows.append(_row("peak RSS, `python -m onboard replay` of that tlog", f"{rss:.1f} MB",
+                         "≤ 100 MB", rss <= 100))  # fmt: skip
     if not args.skip_live:
-        print("live", bench_live())
+        lv = bench_live(args.live_s)
+        rows.append(_row(f"live latency, datagram → CSV row, UDP loopback ({lv['samples']:.0f} steps)",
+                         f"p50 {lv['p50_ms']:.2f} ms, p99 {lv['p99_ms']:.2f} ms, max {lv['max_ms']:.1f} ms "
+                         "(wall)", "p99 ≤ 5 ms", lv["p99_ms"] <= 5.0))  # fmt: skip
+        rows.append(_row("peak RSS, `python -m onboard run` (live, gPC gain)", f"{lv['rss_mb']:.1f} MB",
+                         "≤ 100 MB", lv["rss_mb"] <= 100))  # fmt: skip
+    im = bench_imports()
+    rows.append(_row("import time (`-X importtime`, replay + run modules)",
+                     f"{im['import_s']:.3f} s (wall `python -m onboard --help` minus bare python: "
+                     f"{im['help_minus_bare_python_wall_s']:.3f} s)", "≤ 0.6 s",
+                     im["import_s"] <= 0.6))  # fmt: skip
+    rows.append(_row("scipy / cvxpy / offline_synth / sitl imported by a replay",
+                     ", ".join(bad) if bad else "none", "none", not bad))  # fmt: skip
+    print("\n".join(head + rows))
     return 0
 
 

@@ -47,11 +47,6 @@ class WindEstimate:
         return np.diag(self.cov_track_m2ps2).copy()
 
 
-def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    a.setflags(write=False)
-    return a
-
-
 class WindFilter:
     """Steps the observer of one GainFile. Holds its own state; not thread-safe.
 
@@ -76,7 +71,11 @@ class WindFilter:
         self._uy = self._xv[n:]
         self._x_next = np.zeros(n)
         self._z = np.zeros(N_WIND * n_p)
+        self._z0 = self._z[:N_WIND]  # view: Z_0
+        self._zh = self._z[N_WIND:].reshape(max(n_p - 1, 0), N_WIND)  # view: rows Z_jᵀ, j ≥ 1
+        self._zhT = self._zh.T  # view
         self._zw = np.zeros((max(n_p - 1, 0), N_WIND))
+        self._parametric = not gain.is_nominal
         self.n_steps = 0
 
     # -- state -----------------------------------------------------------------------------
@@ -107,16 +106,17 @@ class WindFilter:
     # -- step -----------------------------------------------------------------------------
     def step(self, du: ArrayLike, dy: ArrayLike) -> WindEstimate:
         """Advance one sample with input and measurement perturbations about trim."""
-        du_a = np.asarray(du)
-        dy_a = np.asarray(dy)
+        du_a = du if type(du) is np.ndarray else np.asarray(du)
+        dy_a = dy if type(dy) is np.ndarray else np.asarray(dy)
         if du_a.shape != self._du.shape or dy_a.shape != self._dy.shape:
             raise ValueError(
                 f"step needs du ({self._n_u},) and dy ({self._n_y},), "
                 f"got {du_a.shape} and {dy_a.shape}"
             )
+        uy = self._uy
         self._du[:] = du_a
         self._dy[:] = dy_a
-        if not math.isfinite(float(self._uy.sum())):  # NaN/inf anywhere in du or dy
+        if not math.isfinite(uy.sum()):  # NaN/inf anywhere in du or dy
             raise ValueError("filter input has non-finite entries (du or dy)")
         np.matmul(self._m, self._xv, out=self._x_next)  # Φ x + Γ_u Δu + Γ_y Δy, Eq. (42)
         self._x[:] = self._x_next
@@ -125,16 +125,16 @@ class WindFilter:
 
     def estimate(self) -> WindEstimate:
         """Wind mean and covariance of the current state (no state change)."""
-        z = self._z
-        np.matmul(self._zmap, self._x, out=z)  # Z = Z_map x, Eq. (41c)
-        mean = z[:N_WIND].copy()  # Z_0: E[w̄]
+        np.matmul(self._zmap, self._x, out=self._z)  # Z = Z_map x, Eq. (41c)
+        mean = self._z0.copy()  # Z_0: E[w̄]
         if self._n_p == 1:
             cov = np.zeros((N_WIND, N_WIND))
         else:
-            zh = z[N_WIND:].reshape(self._n_p - 1, N_WIND)  # rows Z_jᵀ, j ≥ 1 (view)
-            np.multiply(zh, self._norms_hi, out=self._zw)  # ⟨φ_j²⟩ Z_jᵀ
-            cov = zh.T @ self._zw  # Σ_{j≥1} ⟨φ_j²⟩ Z_j Z_jᵀ, Eq. (31c)
-        return WindEstimate(_ro(mean), _ro(cov), parametric=not self.gain.is_nominal)
+            np.multiply(self._zh, self._norms_hi, out=self._zw)  # ⟨φ_j²⟩ Z_jᵀ (_zh: rows Z_jᵀ, j ≥ 1)
+            cov = self._zhT @ self._zw  # Σ_{j≥1} ⟨φ_j²⟩ Z_j Z_jᵀ, Eq. (31c)
+        mean.flags.writeable = False
+        cov.flags.writeable = False
+        return WindEstimate(mean, cov, self._parametric)
 
 
 def simulate(

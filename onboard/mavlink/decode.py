@@ -51,11 +51,12 @@ are counted, not dropped: dropping by time is the alignment stage's job.
 
 from __future__ import annotations
 
+import binascii
 import hashlib
 import math
+import operator
 import re
-import struct
-from collections import deque
+from collections import deque, namedtuple
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -315,6 +316,55 @@ _CONVERTERS: dict[int, Callable[[Any], Record]] = {
 }
 
 SUPPORTED_MESSAGES: frozenset[str] = frozenset(_mav.mavlink_map[i].msgname for i in _CONVERTERS)
+_MSG_NAMES: dict[int, str] = {i: t.msgname for i, t in _mav.mavlink_map.items()}
+
+
+class _Layout:
+    """Payload → fields of one message type, exactly as pymavlink's ``MAVLink.decode`` does it
+    (zero-pad a trimmed MAVLink2 payload or a MAVLink1 one without extensions to the full
+    size, unpack with the message's struct, reorder from wire order to field order, arrays as
+    lists, strings cut at the first NUL), without its second CRC computation, its header
+    object and its message object: the fields come back as a named tuple, which the
+    converters read by attribute like the pymavlink message."""
+
+    __slots__ = ("_build", "_size", "_unpacker")
+
+    def __init__(self, msgtype: Any) -> None:
+        self._unpacker = msgtype.unpacker
+        self._size = msgtype.unpacker.size
+        make = namedtuple(f"{msgtype.msgname}_fields", msgtype.fieldnames)._make  # type: ignore[misc,attr-defined]
+        lengths, orders = list(msgtype.lengths), list(msgtype.orders)
+        if sum(lengths) == len(lengths) and "s" not in msgtype.unpacker.format:
+            pick = operator.itemgetter(*orders)
+            self._build: Callable[[tuple[Any, ...]], Any] = (
+                (lambda t: make(pick(t))) if len(orders) > 1 else (lambda t: make((pick(t),)))
+            )
+        else:
+            spans = [(sum(lengths[:o]), lengths[o]) for o in orders]
+
+            def build(t: tuple[Any, ...]) -> Any:
+                vals: list[Any] = []
+                for tip, n in spans:
+                    f = t[tip]
+                    if isinstance(f, bytes):
+                        vals.append(f.rstrip(b"\x00"))
+                    else:
+                        vals.append(f if n == 1 else list(t[tip : tip + n]))
+                return make(vals)
+
+            self._build = build
+
+    def fields(self, frame: bytearray, signed: bool) -> Any:
+        head = _HEADER_V1 if frame[0] == MAGIC_V1 else _HEADER_V2
+        end = len(frame) - 2 - (_SIGNATURE_LEN if signed else 0)
+        if end - head >= self._size:
+            return self._build(self._unpacker.unpack_from(frame, head))
+        return self._build(self._unpacker.unpack(bytes(frame[head:end]).ljust(self._size, b"\0")))
+
+
+# HEARTBEAT's converter reads the header from pymavlink's message object: decoded by pymavlink.
+_LAYOUT_IDS = frozenset(_CONVERTERS) - {_mav.MAVLINK_MSG_ID_HEARTBEAT}
+_LAYOUTS: dict[int, _Layout] = {}  # built on first use (import time)
 
 
 def frame_length(buf: bytes | bytearray, i: int) -> int | None:
@@ -335,25 +385,45 @@ def frame_length(buf: bytes | bytearray, i: int) -> int | None:
     return buf[i + 1] + _HEADER_V2 + 2 + signed
 
 
-def _msgid_of(frame: bytearray) -> int:
+def _msgid_of(frame: bytearray | bytes) -> int:
     if frame[0] == MAGIC_V1:
         return frame[5]
     return frame[7] | (frame[8] << 8) | (frame[9] << 16)
 
 
-def frame_crc_ok(frame: bytearray) -> bool | None:
+# MAVLink's checksum is CRC-16/MCRF4XX ("X.25"): polynomial 0x1021 bit-reflected (0x8408),
+# init 0xFFFF, no final xor. A reflected CRC of the bytes b equals the bit-reversed
+# non-reflected CRC (same polynomial, bit-reversed init: 0xFFFF) of the bit-reversed bytes,
+# and binascii.crc_hqx is that non-reflected CRC-CCITT in C. So: reverse the bits of every
+# byte (bytes.translate), crc_hqx, and compare with the stored CRC whose two bytes are also
+# bit-reversed -- byte-swapped, since reversing 16 bits also swaps the bytes. Equality with
+# pymavlink's x25crc is checked in tests/onboard/test_decode.py.
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_CRC_EXTRA_REV: dict[int, bytes] = {
+    i: bytes((_REV8[t.crc_extra],)) for i, t in _mav.mavlink_map.items()
+}
+
+
+def x25crc(data: bytes | bytearray | memoryview) -> int:
+    """CRC-16/MCRF4XX of ``data`` (MAVLink's checksum, without CRC_EXTRA), as pymavlink's
+    ``x25crc(data).crc``."""
+    c = binascii.crc_hqx(bytes(data).translate(_REV8), 0xFFFF)
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+
+def frame_crc_ok(frame: bytearray | bytes) -> bool | None:
     """CRC check of a complete candidate frame; ``None`` if its message id is unknown
     (the CRC_EXTRA seed is then unknown and the frame cannot be verified)."""
-    msgtype = _mav.mavlink_map.get(_msgid_of(frame))
-    if msgtype is None:
+    extra = _CRC_EXTRA_REV.get(_msgid_of(frame))
+    if extra is None:
         return None
     signed = frame[0] == MAGIC_V2 and bool(frame[2] & _IFLAG_SIGNED)
     crc_end = len(frame) - 2 - (_SIGNATURE_LEN if signed else 0)
     if crc_end < 6:
         return False
-    crcbuf = frame[1:crc_end]
-    crcbuf.append(msgtype.crc_extra)
-    return bool(_mav.x25crc(crcbuf).crc == struct.unpack_from("<H", frame, crc_end)[0])
+    rev = frame.translate(_REV8)  # every byte bit-reversed (see above)
+    c = binascii.crc_hqx(extra, binascii.crc_hqx(memoryview(rev)[1:crc_end], 0xFFFF))
+    return c == (rev[crc_end] << 8) | rev[crc_end + 1]
 
 
 class Decoder:
@@ -408,6 +478,28 @@ class Decoder:
         self._chunks.append((self._buf_start + len(self._buf), recv_time_s))
         self._buf += data
         return self._drain(final=False)
+
+    def feed_frame(self, frame: bytearray, recv_time_s: float | None, crc_ok: bool) -> list[Received]:
+        """Exactly ``feed(frame, recv_time_s)`` for the bytes of one candidate frame (a tlog
+        record's), faster when nothing is pending and the caller has verified the frame's
+        CRC (``crc_ok``: :func:`frame_crc_ok` returned True): no buffering, no search for the
+        start marker, no second CRC computation."""
+        if self._buf or not crc_ok:
+            return self.feed(frame, recv_time_s)
+        self._counters["bytes_in"] += len(frame)
+        start = self._buf_start
+        self._chunks.append((start, recv_time_s))
+        out: list[Received] = []
+        if self._decode_verified(frame, start, out):
+            self._buf_start = start + len(frame)
+        else:  # its start marker is dropped (counted): scan the rest as feed would
+            self._buf += frame
+            del self._buf[:1]
+            self._buf_start = start + 1
+            out.extend(self._drain(final=False))
+        while len(self._chunks) > 1 and self._chunks[1][0] <= self._buf_start:
+            self._chunks.popleft()
+        return out
 
     def close(self) -> list[Received]:
         """End of stream: decode what can still be decoded; each candidate frame left
@@ -504,15 +596,27 @@ class Decoder:
         if not crc:
             self._reject_byte("bad_crc")
             return False
+        return self._decode_verified(frame, offset, out)
+
+    def _decode_verified(self, frame: bytearray, offset: int, out: list[Received]) -> bool:
+        """The rest of :meth:`_try_frame`, for a frame whose CRC verified."""
         signed = frame[0] == MAGIC_V2 and bool(frame[2] & _IFLAG_SIGNED)
         if not self._signature_ok(frame, signed):
             return True  # the frame is intact (CRC good): consume it, counted as rejected
+        msgid = _msgid_of(frame)
+        msg: Any = None  # a message this runtime does not use is only counted: not decoded
         try:
-            msg = self._mav.decode(frame)
+            layout = _LAYOUTS.get(msgid)
+            if layout is None and msgid in _LAYOUT_IDS:
+                layout = _LAYOUTS[msgid] = _Layout(_mav.mavlink_map[msgid])
+            if layout is not None:
+                msg = layout.fields(frame, signed)
+            elif msgid in _CONVERTERS:
+                msg = self._mav.decode(frame)
         except Exception:  # pymavlink raises MAVError, struct.error, ...: never escape
             self._reject_byte("bad_data")
             return False
-        self._accept(msg, _msgid_of(frame), offset, out)
+        self._accept(msg, msgid, frame, offset, out)
         return True
 
     def _signature_ok(self, frame: bytearray, signed: bool) -> bool:
@@ -540,16 +644,18 @@ class Decoder:
 
     # -- records -----------------------------------------------------------------------
 
-    def _accept(self, msg: Any, msgid: int, offset: int, out: list[Received]) -> None:
+    def _accept(self, msg: Any, msgid: int, frame: bytearray, offset: int, out: list[Received]) -> None:
         c = self._counters
         c["frames_ok"] += 1
-        name = msg.get_type()
+        name = _MSG_NAMES[msgid]
         self._msg_counts[name] = self._msg_counts.get(name, 0) + 1
-        header = msg.get_header()
-        sysid, compid, seq = int(header.srcSystem), int(header.srcComponent), int(header.seq)
+        if frame[0] == MAGIC_V1:  # header: magic, len, seq, sysid, compid (v1); v2 adds flags
+            seq, sysid, compid = frame[2], frame[3], frame[4]
+        else:
+            seq, sysid, compid = frame[4], frame[5], frame[6]
         self._track_seq((sysid, compid), seq)
         convert = _CONVERTERS.get(msgid)
-        if convert is None:
+        if convert is None or msg is None:
             c["unsupported_type"] += 1
             return
         try:
@@ -584,6 +690,9 @@ class Decoder:
         tracker = self._seq.get(key)
         if tracker is None:
             self._seq[key] = _SeqTracker(seq)
+            return
+        if seq == (tracker.last + 1) & 0xFF and not tracker.missing and not tracker.streak:
+            tracker.last = seq  # the next number, nothing pending: what update() does, no counts
             return
         for kind, delta in tracker.update(seq).items():
             self._counters[kind] += delta

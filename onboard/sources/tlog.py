@@ -30,6 +30,7 @@ _TS_LEN = 8
 _MAX_TS_STEP_US = 86_400 * 1_000_000  # resync: a record within a day of the last good one
 _CHUNK = 1 << 20
 _MAGIC_RE = re.compile(b"[\xfd\xfe]")
+_MAGICS = (MAGIC_V1, MAGIC_V2)
 
 TLOG_COUNTER_KEYS: tuple[str, ...] = (
     "tlog_records",
@@ -90,14 +91,39 @@ class TlogReader:
                 chunk = f.read(self._chunk_size)
                 eof = not chunk
                 buf += chunk
+                n = len(buf)
                 while True:
+                    # The common case inline, as _next_record finds it: a whole record at pos
+                    # whose frame's CRC verifies (or whose message id is unknown).
+                    fs = pos + _TS_LEN
+                    frame = None
+                    end = 0
+                    if not skipped and fs + 3 <= n and buf[fs] in _MAGICS:
+                        flen = frame_length(buf, fs)
+                        if flen is not None and 0 < flen <= n - fs:
+                            end = fs + flen
+                            frame = buf[fs:end]
+                            crc = frame_crc_ok(frame)
+                            if crc is False:
+                                frame = None
+                    if frame is not None:
+                        counts["tlog_records"] += 1
+                        ts = int.from_bytes(buf[pos:fs], "big")
+                        if last_ts is not None and ts < last_ts:
+                            counts["tlog_time_backwards"] += 1
+                        last_ts = ts
+                        pos = end
+                        yield from decoder.feed_frame(frame, ts * 1e-6, crc is True)
+                        if stop_early and decoder.counters["frames_ok"] > 0:
+                            return
+                        continue
                     step = _next_record(buf, pos, last_ts, eof, skipped > 0)
                     if isinstance(step, int):
                         yield from decoder.feed(buf[pos:step], _seconds(last_ts))
                         skipped += step - pos
                         pos = step
                         break
-                    start, flen, ts = step
+                    start, flen, ts, crc_ok = step
                     if start > pos or skipped:
                         # The bytes between records go to the decoder too, which counts
                         # (or recovers) what is in them.
@@ -111,8 +137,7 @@ class TlogReader:
                         counts["tlog_time_backwards"] += 1
                     last_ts = ts
                     pos = start + _TS_LEN + flen
-                    got = decoder.feed(buf[start + _TS_LEN : pos], ts * 1e-6)
-                    yield from got
+                    yield from decoder.feed_frame(buf[start + _TS_LEN : pos], ts * 1e-6, crc_ok)
                     if stop_early and decoder.counters["frames_ok"] > 0:
                         return
                 if pos:
@@ -161,12 +186,13 @@ def _plausible(buf: bytearray, p: int, last_ts: int | None) -> bool:
 
 def _next_record(
     buf: bytearray, pos: int, last_ts: int | None, eof: bool, resync: bool
-) -> tuple[int, int, int] | int:
+) -> tuple[int, int, int, bool] | int:
     """Find the next complete record at or after ``pos``. The timestamp is checked
     against ``last_ts`` except at ``pos`` itself when not ``resync`` (the structure is
     trusted while it holds).
 
-    Returns (record start, frame length, timestamp µs), or, when more data is needed (or
+    Returns (record start, frame length, timestamp µs, CRC verified -- False when the
+    message id is unknown so the CRC cannot be checked), or, when more data is needed (or
     at ``eof`` nothing complete is left), the position to resume from: the bytes before it
     cannot start a record.
     """
@@ -178,8 +204,9 @@ def _next_record(
             if flen is not None and flen > 0:
                 end = p + _TS_LEN + flen
                 if end <= n:
-                    if frame_crc_ok(buf[p + _TS_LEN : end]) is not False:
-                        return p, flen, int.from_bytes(buf[p : p + _TS_LEN], "big")
+                    crc = frame_crc_ok(buf[p + _TS_LEN : end])
+                    if crc is not False:
+                        return p, flen, int.from_bytes(buf[p : p + _TS_LEN], "big"), crc is True
                 elif not eof:
                     return p
         match = _MAGIC_RE.search(buf, p + _TS_LEN + 1)
