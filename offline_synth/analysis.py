@@ -15,18 +15,20 @@ Riccati gain of onboard/data/mtd_nominal.npz, uncertain A(7,7), A(9,7), A(11,7))
 - Gaussian xi (hermite, the paper's case): the metrics are dominated by the tails. Draws
   near the stability boundary of A(xi) - K C (41 of 400 000 are past it) carry the variance:
   the single largest of 2 000 draws holds 17 % of the average variance, the top 20 hold 50 %.
-  The jackknife standard error of a 2 000-draw Monte Carlo is then ~8 % of the metric (even
-  16 384 scrambled-Sobol draws leave 3-5 %), so a 5 % comparison cannot be resolved; and the
-  Hermite expansion converges slowly to a tail-dominated function: w_N average variance vs a
-  16 384-draw stable-draw QMC: p = 2 -25 %, p = 3 -13 %, p = 4 -5 %, p = 5 +4 %; at p = 6
-  the Galerkin system itself is unstable (its Gauss nodes reach |xi| ~ 4, where
-  A(xi) - K C is). None of this is a defect of either method: the Gaussian model puts
+  The jackknife standard error of a 2 000-draw Monte Carlo is then 8-19 % of the metric (two
+  seeds; even 16 384 scrambled-Sobol draws leave 3-5 %), so a 5 % comparison cannot be
+  resolved; and the Hermite expansion converges slowly to a tail-dominated function: w_N
+  average variance vs a 16 384-draw stable-draw QMC: p = 2 -25 %, p = 3 -13 %, p = 4 -5 %,
+  p = 5 +4 %; at p = 6 the Galerkin system itself is unstable (its Gauss nodes reach
+  |xi| ~ 4, where A(xi) - K C is). The LMI nominal gain (1.2 gamma*) is worse, not better
+  (p = 2: -35 %). None of this is a defect of either method: the Gaussian model puts
   probability on unstable filters.
 - Uniform xi with the same sigma (legendre, xi_k on [-1, 1] scaled by sqrt(3) sigma_k; no
   draw unstable): both are well defined and converge. Plain Monte Carlo with 2 000 draws still
-  has a ~5.5 % standard error on these metrics (a 5 % test against it is a coin flip), the
-  randomized QMC (8 scramblings x 256 Sobol points) ~0.3 %. gPC vs that QMC: p = 1 -30 %,
-  p = 2 -7 %, p = 3 -1.4 %, p = 4 -0.3 %, p = 5 -0.05 %: order 3 is needed for 5 %.
+  has a 4-5.5 % standard error on these metrics (a 5 % test against it is a coin flip), the
+  randomized QMC (8 scramblings x 256 Sobol points) 0.3-0.5 %. gPC vs a 16 384-draw QMC:
+  p = 1 -30 %, p = 2 -7 %, p = 3 -1.4 %, p = 4 -0.3 %, p = 5 -0.05 %: order 3 is needed for
+  5 % (bench/bench_analysis.py).
 - The cross-track (E) wind estimate has zero variance: the uncertain entries are longitudinal
   and the nominal design is decoupled; relative errors of it are meaningless.
 """

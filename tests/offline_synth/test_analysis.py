@@ -9,11 +9,11 @@ central limit theorem.
 Why the 5 % comparison uses uniform xi and randomized quasi-Monte Carlo (measured; details in
 the module docstring of offline_synth/analysis.py and bench/bench_analysis.py):
 - with Gaussian xi the metrics are tail-dominated (near-unstable draws), a 2 000-draw Monte
-  Carlo has a ~8 % standard error and the Hermite expansion converges slowly (p = 2: -25 % on
+  Carlo has an 8-19 % standard error and the Hermite expansion converges slowly (p = 2: -25 % on
   the w_N average variance), so no 5 % statement can be made either way; the Gaussian test
   below checks what can be checked (the unstable-draw count and the standard error);
 - with uniform xi of the same sigma (Legendre) both are well defined; plain Monte Carlo with
-  2 000 draws still has a ~5.5 % standard error, randomized QMC with 2 048 draws ~0.3 %;
+  2 000 draws still has a 4-5.5 % standard error, randomized QMC with 2 048 draws 0.3-0.5 %;
   the gPC analysis needs order 3 for 5 % (p = 2 is 7 % low).
 """
 
