@@ -23,6 +23,11 @@ PROG = "python -m onboard"
 SHIPPED_GAIN = "mtd_gpc.npz"
 SHIPPED_NOMINAL_GAIN = "mtd_nominal.npz"
 ULOG_MAGIC = b"ULog\x01\x12\x35"
+# Step rates the runtime serves: MAVLink autopilots stream ATTITUDE at up to ~250 Hz on a
+# companion link, and the position stream must still change between steps; below 1 Hz the
+# model's turbulence time scales (seconds) are not resolved.
+MIN_RATE_HZ = 1.0
+MAX_RATE_HZ = 200.0
 
 EXIT_STATUSES = """\
 exit status:
@@ -30,7 +35,9 @@ exit status:
      usable fixed-wing flight (a warning is printed, every row is invalid with a reason)
   1  unexpected internal error
   2  bad command line or config file
-  3  gain file unreadable (missing, truncated, bad checksum, unknown schema)
+  3  gain file unusable: missing, truncated, bad checksum, unknown schema version, made
+     for another airframe than --airframe, or at a step rate the runtime cannot serve
+     (outside 1..200 Hz)
   4  input log unreadable (missing, empty, truncated, not a log)
   5  connection could not be opened, or the link closed (TCP peer gone, device unplugged)
   6  an output could not be written (disk full, stdout closed)"""
@@ -71,6 +78,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="TOML config file with the same settings (flags override it); "
                         "see deploy/onboard.example.toml")
     p.add_argument("--summary-json", metavar="FILE", help="also write the summary as JSON to FILE")
+    p.add_argument("--airframe", metavar="TOML",
+                   help="the airframe file this vehicle flies with: the gain must have been made "
+                        "for it (SHA-256 of the file, recorded in the gain file); exit 3 if not")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -171,19 +181,34 @@ def shipped_gain_path(name: str = SHIPPED_GAIN) -> Path:
     return Path(str(files("onboard").joinpath("data", name)))
 
 
-def load_gain(path: str | None) -> Any:
-    """Read the gain file (``None``: the shipped gPC gain). GainFileError (exit 3) otherwise."""
+def load_gain(path: str | None, airframe: str | None = None) -> Any:
+    """Read the gain file (``None``: the shipped gPC gain). GainFileError (exit 3) otherwise:
+    also when ``airframe`` (a TOML file) is not the one the gain was made for, or when the
+    gain's step rate is outside MIN_RATE_HZ..MAX_RATE_HZ."""
     from onboard.gain_file import read_gain_file
 
+    expect_sha = None
+    if airframe is not None:
+        import hashlib
+
+        try:
+            expect_sha = hashlib.sha256(Path(airframe).read_bytes()).hexdigest()
+        except OSError as exc:
+            raise _usage(f"--airframe {airframe}: cannot read: {exc.strerror or exc}") from None
     p = Path(path) if path is not None else shipped_gain_path()
     if path is None and not p.is_file():
         raise GainFileError(f"the shipped gain file {p} is missing (reinstall windgpc, or pass --gain FILE)")
     try:
-        return read_gain_file(p)
+        gain = read_gain_file(p, expect_airframe_sha256=expect_sha)
     except GainFileError:
         raise
     except OSError as exc:
         raise GainFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    rate = float(gain.meta.rate_hz)
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        raise GainFileError(f"{p}: the gain steps at {rate:g} Hz; this runtime serves "
+                            f"{MIN_RATE_HZ:g}..{MAX_RATE_HZ:g} Hz")
+    return gain
 
 
 def open_log(path: str) -> tuple[Any, str]:
@@ -298,10 +323,17 @@ def _no_valid_warning(summary: dict[str, Any], what: str) -> str | None:
     return f"no valid estimate in {what}: no usable fixed-wing flight ({top or 'see reasons'})"
 
 
+def _truncation_warning(counters: dict[str, Any], what: str) -> str | None:
+    """A log cut short (its last record incomplete) is replayed up to the cut, with a warning."""
+    if counters.get("tlog_truncated_tail") or counters.get("truncated"):
+        return f"{what} is truncated (its last record is incomplete): replayed up to the cut"
+    return None
+
+
 # ----------------------------------------------------------------------------- commands
 def cmd_replay(args: argparse.Namespace) -> int:
     cfg = _config_from_args(args)
-    gain = load_gain(cfg.gain)
+    gain = load_gain(cfg.gain, args.airframe)
     records, kind = open_log(args.log)
     from onboard.pipeline import Pipeline, PipelineConfig, format_summary
 
@@ -316,7 +348,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     summary["source"] = {"decoder": dict(getattr(records, "counters", {}) or {}),
                          "msg_counts": dict(getattr(records, "msg_counts", {}) or {})}
     warn = _no_valid_warning(summary, args.log)
-    summary["warnings"] = [w for w in [warn, *summary.get("errors", [])] if w]
+    cut = _truncation_warning(summary["source"]["decoder"], args.log)
+    summary["warnings"] = [w for w in [cut, warn, *summary.get("errors", [])] if w]
     print(format_summary(summary), file=sys.stderr, flush=True)
     _write_summary_json(cfg.summary_json, summary)
     return 0
@@ -329,7 +362,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from onboard.sources.live import parse_link_url, stream_plan
 
     url = parse_link_url(cfg.link.connect)  # ConfigError before anything is opened
-    gain = load_gain(cfg.gain)
+    gain = load_gain(cfg.gain, args.airframe)
     from onboard.pipeline import Pipeline, PipelineConfig, format_summary
 
     st = cfg.streams

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -73,6 +73,10 @@ class EstimatorConfig:
     position_jump_m: float = 5.0  # EKF reset: position off its dead-reckoned value by more
     yaw_jump_rad: float = math.radians(3.0)  # EKF reset: yaw step not explained by the rates
     jump_check_max_dt_s: float = 0.5  # only between samples closer than this
+    airspeed_stale_s: float = 1.0  # with an airspeed gain: VFR_HUD (PX4: 4-10 Hz) older is stale
+    # Autopilot reboot: wind states are carried across an outage (receive clock) up to this
+    # long (the air mass does not change in seconds); longer or unknown: the filter restarts.
+    carry_wind_max_s: float = 30.0
 
 
 @dataclass
@@ -130,9 +134,15 @@ class Estimator:
         self._u_ref: np.ndarray | None = None  # running [u, theta] trim (see _trim_reference)
         self._ref_buf = np.zeros(5)
         self._u_ref_t0 = 0.0
-        self._dy = np.zeros(9)
+        self._dy = np.zeros(gain.n_y)
+        # Beyond the paper: a gain synthesized with the airspeed as 10th measurement
+        # (`synth --airspeed`) takes Delta V_a = VFR_HUD.airspeed - V_trim.
+        self._use_airspeed = gain.n_y == 10 and gain.meta.measurement_names[9] == "V_a"
+        self._airspeed_boot_s: float | None = None  # boot time of the newest sample at its arrival
         self._ekf_reset: str | None = None  # reason of an EKF reset seen since the last step
         self._quat_reset_counter: int | None = None
+        self._last_recv_s: float | None = None  # receive time of the newest stream sample
+        self._outage: tuple[float, float, float | None] | None = None  # see _reboot
         self._du = np.zeros(4)
         self._stale_s = {
             k: max(self.cfg.min_stale_s, self.cfg.stale_periods * p)
@@ -152,7 +162,9 @@ class Estimator:
                 self._vehicle_ok = bool(rec.fixed_wing) and not bool(rec.in_transition)
             return []
         if isinstance(rec, VfrHud):
+            # VFR_HUD has no time field: it is as new as the newest timed sample seen with it.
             self._airspeed = rec.airspeed_mps if math.isfinite(rec.airspeed_mps) else None
+            self._airspeed_boot_s = self._streams["attitude"].last_t
             return []
         if isinstance(rec, AttitudeQuaternion):
             self._check_quat_reset(rec)
@@ -171,7 +183,7 @@ class Estimator:
         rows: list[EstimateRow] = []
         if stream.last_t is not None and t <= stream.last_t:
             if stream.last_t - t > self.cfg.reboot_jump_s:
-                self._reboot()
+                self._reboot(item.recv_time_s)
             elif t == stream.last_t:
                 self.counters.duplicates += 1
                 return []
@@ -181,8 +193,13 @@ class Estimator:
         if self.t_origin_s is None:
             self.t_origin_s = t
         if self._resume_run_s is not None:  # first sample after a reboot: keep run time monotonic
-            self._offset_s = self._resume_run_s - t
+            # The new offset keeps the steps on the old run-time grid (offset mod period kept).
+            old_offset = self._offset_s
+            self._offset_s = old_offset + self.period_s * round(
+                (self._resume_run_s - t - old_offset) / self.period_s)
+            self._u_ref_t0 += old_offset - self._offset_s  # the trim mean's start, on the new clock
             self._resume_run_s = None
+            rows.extend(self._outage_rows(t))
         rows.extend(self._flush_to(t))
         if stream.last_t is not None:
             dt = t - stream.last_t
@@ -191,6 +208,7 @@ class Estimator:
             self._check_jump(stream.sample, rec, t - stream.last_t)
         stream.last_t = t
         stream.sample = rec
+        self._last_recv_s = item.recv_time_s
         return rows
 
     def _note_ekf_reset(self, reason: str) -> None:
@@ -271,18 +289,52 @@ class Estimator:
             return "rates"
         return None
 
-    def _reboot(self) -> None:
+    def _reboot(self, recv_s: float | None = None) -> None:
+        """The autopilot's clock went back: it rebooted. The run clock continues across the
+        outage, measured on the receive clock when known (live links, tlogs; else one period);
+        the outage's steps are written as invalid rows ("autopilot reboot") when it is shorter
+        than max_gap_s (like a link gap), skipped and counted otherwise. The wind states are
+        carried when the outage is known and at most carry_wind_max_s, else the filter restarts."""
         self.counters.reboots += 1
         last = max((s.last_t for s in self._streams.values() if s.last_t is not None), default=0.0)
-        self._resume_run_s = last + self._offset_s + self.period_s
+        outage = None
+        if recv_s is not None and self._last_recv_s is not None and recv_s >= self._last_recv_s:
+            outage = recv_s - self._last_recv_s
+        self._resume_run_s = last + self._offset_s + max(self.period_s, outage or 0.0)
+        self._outage = None
+        if self._next_k is not None:  # (run time of the last step taken, old offset, outage)
+            self._outage = ((self._next_k - 1) * self.period_s + self._offset_s, self._offset_s,
+                            outage)  # fmt: skip
         for s in self._streams.values():
             s.last_t, s.sample = None, None
-        self.filter.reset()
+        if outage is None or outage > self.cfg.carry_wind_max_s:
+            self.filter.reset()
+            self._segment = None
+        # else: keep the state and the old segment; _new_segment carries the wind states (rotated)
         self._gate = None
-        self._segment = None
         self._straight_since = None
         self._was_valid = False
         self._next_k = None
+
+    def _outage_rows(self, t: float) -> list[EstimateRow]:
+        """Invalid rows for the steps of a reboot's outage (see _reboot), on the run clock."""
+        if self._outage is None:
+            return []
+        last_run, old_offset, outage = self._outage
+        self._outage = None
+        first_new_run = math.ceil(t / self.period_s - 1e-9) * self.period_s + self._offset_s
+        n = max(0, round((first_new_run - last_run) / self.period_s) - 1)
+        if n * self.period_s > self.cfg.max_gap_s:
+            self.counters.skipped_steps += n
+            return []
+        what = f"no data for {outage:.1f} s" if outage is not None else "boot time went back"
+        rows = []
+        for j in range(1, n + 1):
+            t_old = last_run + j * self.period_s - old_offset  # on the old boot clock
+            self.counters.steps += 1
+            row = self._invalid(t_old + old_offset - self._offset_s, f"autopilot reboot: {what}")
+            rows.append(replace(row, time_usec=round(t_old * 1e6)))
+        return rows
 
     # ------------------------------------------------------------------ stepping
     def _flush_to(self, t: float) -> list[EstimateRow]:
@@ -344,6 +396,11 @@ class Estimator:
         pqr = self._rates(att)
         if pqr is None:
             return self._invalid(t, "no body rates")
+        if self._use_airspeed:
+            if self._airspeed is None or self._airspeed_boot_s is None:
+                return self._invalid(t, "no data yet: airspeed (VFR_HUD)")
+            if t - self._airspeed_boot_s > self.cfg.airspeed_stale_s:
+                return self._invalid(t, f"stale: airspeed ({t - self._airspeed_boot_s:.2f} s old)")
         u = self._inputs(act)
         if u is None:
             return self._invalid(t, "actuator outputs do not cover the mapped channels")
@@ -378,6 +435,9 @@ class Estimator:
             seg, t, X, att.roll_rad, att.pitch_rad, att.yaw_rad, pqr, theta_ref, self.v_trim,
             self._dy,
         )  # fmt: skip
+        if self._use_airspeed:
+            assert self._airspeed is not None
+            dy[9] = self._airspeed - self.v_trim  # Delta V_a ~ Delta u_r (offline_synth.augment)
         np.subtract(u, u_ref, out=self._du)
         if not (np.isfinite(dy).all() and np.isfinite(self._du).all()):
             self.counters.bad_values += 1
