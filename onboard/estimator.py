@@ -4,7 +4,9 @@ Alignment (issue #5 item 2):
 - each stream (attitude, position, actuators, body rates) keeps its newest sample; its time
   (autopilot `time_boot_us`) must strictly increase: duplicates and reordered samples are
   counted and dropped; a backwards jump of more than `reboot_jump_s` is an autopilot reboot:
-  the filter, the segment and every stream are reset;
+  every stream is reset, the run clock continues across the outage (receive clock) and the
+  outage's steps are written as invalid "autopilot reboot" rows; the wind states are carried
+  across an outage of at most `carry_wind_max_s` (else the filter restarts);
 - the filter steps at the gain file's fixed rate on the autopilot's clock: step k is at
   t_k = k / rate; a step is taken once any stream's time has reached t_k, using the newest
   sample of each stream; a stream whose newest sample is older than `stale_periods` of its
