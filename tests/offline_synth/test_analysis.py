@@ -140,8 +140,8 @@ def test_monte_carlo_gaussian_reports_unstable_draws(setup: dict) -> None:
                                  workers=1)  # fmt: skip
     xis = np.random.default_rng(3).standard_normal((n, 3))  # the same draws (`_draws`, "random")
     Acl0, _, terms = an._closed_loop_blocks(design, setup["K"])
-    abscissa = [np.linalg.eigvals(Acl0 + sum(x * T for x, T in zip(xi, terms))).real.max() for xi in xis]
-    n_unstable = int(np.sum(np.array(abscissa) >= 0.0))
+    A = Acl0[None] + np.einsum("dk,kij->dij", xis, np.stack(terms))
+    n_unstable = int(np.sum(np.linalg.eigvals(A).real.max(axis=1) >= 0.0))
     assert mc.n_samples == n and mc.n_unstable == n_unstable
     assert mc.unstable_fraction == n_unstable / n
     assert n_unstable < 0.01 * n  # measured: 41 of 400 000 Gaussian draws (1.0e-4)
