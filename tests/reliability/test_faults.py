@@ -52,7 +52,7 @@ PERIOD_S = 0.02  # the shipped gains' 50 Hz step
 RECOVERY_S = 1.0  # issue #7: valid estimates within 1 s of good data
 CARRY_TOL_MPS = 1.0
 
-pytestmark = [pytest.mark.network]
+pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 
 @dataclass

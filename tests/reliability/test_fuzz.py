@@ -136,7 +136,7 @@ def test_every_kind_of_bad_input_is_counted_by_kind(pool: FramePool) -> None:
 @pytest.mark.parametrize("mutation", FILE_MUTATIONS)
 def test_mutated_sitl_tlog(sitl_tlog: Path, tmp_path: Path, mutation: str) -> None:
     data = sitl_tlog.read_bytes()
-    rng = np.random.default_rng(abs(hash(mutation)) % 2**32)
+    rng = np.random.default_rng(FILE_MUTATIONS.index(mutation))
     t = Tally()
     for i in range(4):
         p = tmp_path / f"m{i}.tlog"
