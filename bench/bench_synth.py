@@ -101,7 +101,7 @@ def _fmt(r: dict, key: str, spec: str) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--nxi", type=int, nargs="+", default=[0, 1, 2, 3, 5, 8, 14])
+    ap.add_argument("--nxi", type=int, nargs="*", default=[0, 1, 2, 3, 5, 8, 14])
     ap.add_argument("--order", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--limit", type=float, default=600.0, help="seconds per case")
     ap.add_argument("--lmi-max", type=int, default=90, help="largest state count for the LMI")

@@ -24,13 +24,25 @@ gamma-iteration needs 12-20 of them. This route instead:
    residual F(P): the Kronecker products are applied blockwise (O(n^2 n_b)) and P W P as two
    symmetric rank-(N_p m) products (O(n^2 N_p (m + n_z))), no dense n^3 factorization. The
    iteration is accelerated by Anderson mixing (type II, small memory);
-3. optionally bisects gamma with warm starts (coarse tolerance): a gamma counts as feasible
-   only when the iteration converges to a P >= 0 (Cholesky test) -- a failed iteration is
-   treated as infeasible, so the reported gamma* is an upper bound of the true one.
+3. brackets the coupled gamma* from above with warm-started trial solves: upward from the
+   decoupled gamma* by a factor 1.3 until a trial converges, then geometric bisection to a
+   coarse tolerance (5 % by default). A gamma counts as feasible only when the iteration
+   converges to a P >= 0 (Cholesky test); a failed iteration counts as infeasible, so the
+   reported gamma* is an upper bound of the true one (convergence slows within ~0.5 % of it).
+   Failed trials are the expensive part (6 steps without progress before giving up).
 
 The residual is the evidence of the solve; the bound itself is checked afterwards on the
-*unregularized* dense error system by verify.bounded_real_certificate (for large n) and, where
-affordable, by the Hamiltonian-bisection norm (verify.hinf_norm).
+*unregularized* dense error system by certificate.bounded_real_certificate (the bounded-real
+inequality with this P, O(n^3) products and Cholesky factorizations) and, where affordable, by
+the Hamiltonian-bisection norm (verify.hinf_norm); synthesize.synthesize_kronecker does both.
+
+Measured (MTD, Table 3 entries, p = 1..3, up to 840 states): gamma* within the 5 % bracket of
+the dense gamma-iteration; 25-60 quasi-Newton steps per synthesis in total; one step costs about
+1.8 s CPU at 1 800 states and 15 s at 4 140 (one thread, dominated by the two symmetric
+products of P W P). Limitation: the block-diagonal approximation of the Newton operator needs
+the xi-coupling to be moderate against the closed-loop damping; on random problems with
+coupling 0.3 x randn against a 0.4 1/s margin the iteration stalls (SynthesisError; the dense
+solver is then the route).
 
 Regularizations, the same two as riccati.py but applied per block: q on the near-axis modes of
 A0 (I (x) V0, equal to riccati.py's q_mode "axis" when V0' A_k = 0 for every k, which

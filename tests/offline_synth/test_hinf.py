@@ -389,3 +389,21 @@ def test_bounded_real_certificate_cannot_certify_below_the_norm() -> None:
     norm = sweep_norm(err.A_e, err.B_e, err.C_e).norm
     assert bounded_real_certificate(dense, route.K, P, route.gamma).certified
     assert not bounded_real_certificate(dense, route.K, P, 0.95 * norm).certified
+
+
+def test_synth_structured_solver_on_the_paper_case() -> None:
+    """Source: the dense route on the same design (riccati.synthesize_riccati, gamma* to 1e-3):
+    the structured solver's gamma* (5 % bracket, an upper bound) lies in [1 - 1e-3,
+    1.05 (1 + 1e-3)] times it, and its gain's bound is verified (Hamiltonian bisection, n = 150 <= 600)."""
+    from offline_synth.airframe import load_airframe
+    from offline_synth.synth import SynthConfig, build_design, synthesize_gain
+
+    af = load_airframe()
+    cfg = SynthConfig(solver="structured")
+    out = synthesize_gain(af, cfg)
+    dense = synthesize(build_design(af, cfg).problem, "riccati", rel_tol=1e-3)
+    assert dense.gamma_opt * (1 - 1e-3) <= out.result.gamma_opt <= dense.gamma_opt * 1.05 * (1 + 1e-3)
+    assert out.result.hinf_norm_verified <= out.result.gamma * (1 + 1e-3)
+    assert out.result.spectral_abscissa < 0.0
+    with pytest.raises(ConfigError):
+        SynthConfig(solver="structured", method="lmi").validate()
