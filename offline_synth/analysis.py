@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -240,19 +241,20 @@ def _simulate_direct(A: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: flo
     return _simulate(Phi, Gam, inputs)[:, wind_idx]
 
 
-def _simulate_modal(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: float,
-                    wind_idx: list[int]) -> np.ndarray:
-    """Wind estimates (T, d, 3) of d draws at once in modal coordinates.
+def _modal_blocks(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: float,
+                  wind_idx: list[int]) -> Iterator[tuple[int, np.ndarray]]:
+    """Wind estimates of d draws at once in modal coordinates, one block of steps at a time:
+    yields (k0, w) with w (tb, d, 3) the estimates at steps k0 .. k0 + tb - 1.
 
     A = V diag(lam) V^-1 (diagonalizable) gives the exact ZOH
         Phi = V diag(e^{lam dt}) V^-1,  Gamma = V diag((e^{lam dt} - 1) / lam) V^-1 B,
     so with x = V z every mode is a first-order recursion z_i[k+1] = e^{lam_i dt} z_i[k] + g_i[k],
     g = diag((e^{lam dt} - 1)/lam) V^-1 B v[k]; the wind is Re(C_w V z). The per-step work is an
     elementwise complex multiply-add over (d, n) instead of d dense (n, n) products; the forcing
-    of a block of steps is one real GEMM whose output is read as complex in place.
+    of a block of steps is one real GEMM whose output is read as complex in place. Memory is
+    O(block x d x n), independent of the run length.
     """
     d, n = lam.shape
-    T = inputs.shape[0]
     ldt = lam * dt
     small = np.abs(ldt) < 1e-8
     phi1 = np.where(small, dt * (1.0 + 0.5 * ldt), np.expm1(ldt) / np.where(small, 1.0, lam))
@@ -263,9 +265,8 @@ def _simulate_modal(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.
     G_pair = G_pair.reshape(Gm.shape[2], d * n * 2)
     CV = V[:, wind_idx, :]  # (d, 3, n): Re(CV z) = [Re CV, -Im CV] . [Re z, Im z]
     W = np.ascontiguousarray(np.stack([CV.real, -CV.imag], axis=-1).reshape(d, 3, 2 * n).transpose(0, 2, 1))
-    out = np.empty((T, d, 3))
     z = np.zeros((d, n), dtype=np.complex128)
-    for k0 in range(0, T, _TIME_BLOCK):
+    for k0 in range(0, inputs.shape[0], _TIME_BLOCK):
         block = inputs[k0 : k0 + _TIME_BLOCK]
         tb = block.shape[0]
         g = (block @ G_pair).view(np.complex128).reshape(tb, d, n)
@@ -274,7 +275,15 @@ def _simulate_modal(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.
             z += g[kk]
             g[kk] = z
         Zf = g.view(np.float64).reshape(tb, d, 2 * n)
-        out[k0 : k0 + tb] = np.matmul(Zf.transpose(1, 0, 2), W).transpose(1, 0, 2)
+        yield k0, np.matmul(Zf.transpose(1, 0, 2), W).transpose(1, 0, 2)
+
+
+def _simulate_modal(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: float,
+                    wind_idx: list[int]) -> np.ndarray:
+    """Wind estimates (T, d, 3) of d draws (`_modal_blocks` collected)."""
+    out = np.empty((inputs.shape[0], lam.shape[0], 3))
+    for k0, w in _modal_blocks(lam, V, Bin, inputs, dt, wind_idx):
+        out[k0 : k0 + w.shape[0]] = w
     return out
 
 
@@ -282,7 +291,7 @@ def _mc_chunk(job: _McJob) -> _McSums:
     """Simulate Eq. (55) for a batch of draws: x_d[k+1] = Phi_d x_d[k] + Gamma_d v[k].
 
     One batched eigendecomposition of A(xi_d) - K C gives the stability test and the modal
-    simulation (`_simulate_modal`); draws whose eigenvector matrix is ill-conditioned
+    simulation (`_modal_blocks`); draws whose eigenvector matrix is ill-conditioned
     (cond > _COND_MAX, near-defective) are simulated by the direct route (expm ZOH). Returns
     the per-group sums of w - w_ref and (w - w_ref)^2 over the used draws.
     """
@@ -299,13 +308,13 @@ def _mc_chunk(job: _McJob) -> _McSums:
     s1 = np.zeros((G, T, 3))
     s2 = np.zeros((G, T, 3))
     if modal.any():
-        dev = _simulate_modal(lam[modal], V[modal], job.Bin, job.inputs, job.dt, job.wind_idx)
-        dev -= job.w_ref[:, None, :]
-        onehot = np.zeros((dev.shape[1], G))
-        onehot[np.arange(dev.shape[1]), job.groups[modal]] = 1.0
-        dt3 = np.ascontiguousarray(dev.transpose(0, 2, 1))  # (T, 3, d)
-        s1 += (dt3 @ onehot).transpose(2, 0, 1)
-        s2 += ((dt3 * dt3) @ onehot).transpose(2, 0, 1)
+        onehot = np.zeros((int(modal.sum()), G))
+        onehot[np.arange(onehot.shape[0]), job.groups[modal]] = 1.0
+        for k0, w in _modal_blocks(lam[modal], V[modal], job.Bin, job.inputs, job.dt, job.wind_idx):
+            tb = w.shape[0]
+            dev = np.ascontiguousarray((w - job.w_ref[k0 : k0 + tb, None, :]).transpose(0, 2, 1))
+            s1[:, k0 : k0 + tb] += (dev @ onehot).transpose(2, 0, 1)  # (tb, 3, d) @ (d, G)
+            s2[:, k0 : k0 + tb] += ((dev * dev) @ onehot).transpose(2, 0, 1)
     for i in np.flatnonzero(direct):
         dev1 = _simulate_direct(A[i], job.Bin, job.inputs, job.dt, job.wind_idx) - job.w_ref
         s1[job.groups[i]] += dev1
