@@ -398,7 +398,7 @@ def test_synth_cli_writes_a_gain_file_onboard_reads(tmp_path: Path, capsys) -> N
         assert word in text
     g = read_gain_file(out)
     shipped = read_gain_file(SHIPPED["nominal"])
-    np.testing.assert_array_equal(g.Phi, shipped.Phi)
+    np.testing.assert_allclose(g.Phi, shipped.Phi, rtol=0, atol=1e-9)  # |Phi| <= 1; as above
     assert f"{g.meta.gamma:.6g}" in text
 
 
