@@ -29,6 +29,8 @@ MEASUREMENT_NAMES: tuple[str, ...] = (
     "X_N", "X_E", "X_D", "phi", "theta", "psi", "p", "q", "r",
 )  # fmt: skip
 MEASUREMENT_UNITS: tuple[str, ...] = ("m", "m", "m", "rad", "rad", "rad", "rad/s", "rad/s", "rad/s")
+#: Beyond the paper: the airspeed as a 10th measurement (state u_r, see `measurement_matrix`).
+AIRSPEED_NAME, AIRSPEED_UNIT, AIRSPEED_STATE = "V_a", "m/s", 6
 ZETA_NAMES: tuple[str, ...] = ("zeta_N", "zeta_E", "zeta_D")
 
 
@@ -47,6 +49,17 @@ class AugmentConfig:
     # only explain an airspeed change it did not predict as wind.
     airspeed_disturbance_mps2: float = 0.3
     state_output_weights: dict[int, float] = field(default_factory=dict)  # 0-based state -> weight
+    # Beyond the paper: measure the airspeed (pitot, MAVLink VFR_HUD.airspeed) as y_10 = Delta V_a.
+    # Without it the along-track wind is told from an airspeed change only through the model's
+    # drag and lift, so an autopilot's slow airspeed drift reads as along-track wind.
+    measure_airspeed: bool = False
+    noise_airspeed_mps: float = 0.3
+
+    def measurement_names(self) -> tuple[str, ...]:
+        return (*MEASUREMENT_NAMES, AIRSPEED_NAME) if self.measure_airspeed else MEASUREMENT_NAMES
+
+    def measurement_units(self) -> tuple[str, ...]:
+        return (*MEASUREMENT_UNITS, AIRSPEED_UNIT) if self.measure_airspeed else MEASUREMENT_UNITS
 
     def validate(self) -> None:
         for name in ("lowpass_cutoff_hz", "gust_weight_mps", "noise_position_m",
@@ -54,6 +67,10 @@ class AugmentConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be a positive number, got {v!r}")
+        if self.measure_airspeed and not (
+            math.isfinite(self.noise_airspeed_mps) and self.noise_airspeed_mps > 0
+        ):
+            raise ConfigError(f"noise_airspeed_mps must be positive, got {self.noise_airspeed_mps!r}")
         if not (math.isfinite(self.airspeed_disturbance_mps2) and self.airspeed_disturbance_mps2 >= 0):
             raise ConfigError("airspeed_disturbance_mps2 must be >= 0")
         for k, w in self.state_output_weights.items():
@@ -70,6 +87,8 @@ class AugmentConfig:
             "wind_output_weight": self.wind_output_weight,
             "airspeed_disturbance_mps2": self.airspeed_disturbance_mps2,
             "state_output_weights": {str(k): v for k, v in self.state_output_weights.items()},
+            "measure_airspeed": self.measure_airspeed,
+            "noise_airspeed_mps": self.noise_airspeed_mps,
         }
 
 
@@ -93,16 +112,25 @@ def lowpass(cfg: AugmentConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return -wc * np.eye(3), wc * np.eye(3), np.eye(3)
 
 
-def measurement_matrix() -> np.ndarray:
-    """C of Eq. (17b): y = [X, Theta, omega] picks 9 of the 12 states; D = 0."""
-    C = np.zeros((len(MEASURED_STATES), 12))
-    C[np.arange(len(MEASURED_STATES)), MEASURED_STATES] = 1.0
+def measurement_matrix(measure_airspeed: bool = False) -> np.ndarray:
+    """C of Eq. (17b): y = [X, Theta, omega] picks 9 of the 12 states; D = 0.
+
+    With `measure_airspeed` a 10th row Delta V_a = Delta u_r: at trim V_a = |v_r| linearizes to
+    (u_0 Delta u_r + w_0 Delta w_r) / V with w_0 / V = sin(alpha_0) = 0.006 for the MTD, dropped
+    (the error is 0.6 % of a Delta w_r, below the pitot's noise).
+    """
+    states = (*MEASURED_STATES, AIRSPEED_STATE) if measure_airspeed else MEASURED_STATES
+    C = np.zeros((len(states), 12))
+    C[np.arange(len(states)), states] = 1.0
     return C
 
 
 def noise_matrix(cfg: AugmentConfig) -> np.ndarray:
-    """Lambda of Eq. (17b): diagonal noise weights for [X, Theta, omega]."""
-    return np.diag([cfg.noise_position_m] * 3 + [cfg.noise_attitude_rad] * 3 + [cfg.noise_rate_radps] * 3)
+    """Lambda of Eq. (17b): diagonal noise weights for [X, Theta, omega] (and V_a)."""
+    w = [cfg.noise_position_m] * 3 + [cfg.noise_attitude_rad] * 3 + [cfg.noise_rate_radps] * 3
+    if cfg.measure_airspeed:
+        w.append(cfg.noise_airspeed_mps)
+    return np.diag(w)
 
 
 def augment(A: np.ndarray, B: np.ndarray, Pi: np.ndarray, cfg: AugmentConfig) -> AugmentedSystem:
@@ -112,7 +140,7 @@ def augment(A: np.ndarray, B: np.ndarray, Pi: np.ndarray, cfg: AugmentConfig) ->
     Aw, Bw, Cw = lowpass(cfg)
     A_A = np.block([[A, Pi @ Cw], [np.zeros((3, n)), Aw + Bw @ Cw]])  # Eq. (20a)
     B_A = np.vstack([B, np.zeros((3, nu))])
-    C = measurement_matrix()
+    C = measurement_matrix(cfg.measure_airspeed)
     ny = C.shape[0]
     C_A = np.hstack([C, np.zeros((ny, 3))])  # Eq. (20b)
     gw = cfg.gust_weight_mps

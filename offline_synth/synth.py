@@ -15,8 +15,6 @@ import numpy as np
 
 from offline_synth.airframe import Airframe
 from offline_synth.augment import (
-    MEASUREMENT_NAMES,
-    MEASUREMENT_UNITS,
     ZETA_NAMES,
     AugmentConfig,
     AugmentedSystem,
@@ -211,8 +209,8 @@ def synthesize_gain(af: Airframe, cfg: SynthConfig, lin: Linearization | None = 
         state_units=(*STATE_UNITS, "m/s", "m/s", "m/s"),
         input_names=INPUT_NAMES,
         input_units=INPUT_UNITS,
-        measurement_names=MEASUREMENT_NAMES,
-        measurement_units=MEASUREMENT_UNITS,
+        measurement_names=cfg.augment.measurement_names(),
+        measurement_units=cfg.augment.measurement_units(),
         actuator_mapping=af.actuators.to_dict(),
         uncertain_set=model.labels,
         basis_family=cfg.family if model.n_xi else "none",

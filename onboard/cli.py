@@ -20,8 +20,10 @@ from onboard.config import VIA_CHOICES, OnboardConfig, load_config, with_overrid
 from onboard.errors import ConnectionError_, GainFileError, LogError, OnboardError
 
 PROG = "python -m onboard"
-SHIPPED_GAIN = "mtd_gpc.npz"
-SHIPPED_NOMINAL_GAIN = "mtd_nominal.npz"
+# The runtime's defaults measure the airspeed too (VFR_HUD; `synth --airspeed`, beyond the
+# paper). mtd_gpc.npz / mtd_nominal.npz are the paper's measurement set y = [X, Theta, omega].
+SHIPPED_GAIN = "mtd_gpc_va.npz"
+SHIPPED_NOMINAL_GAIN = "mtd_nominal_va.npz"
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 # Step rates the runtime serves: MAVLink autopilots stream ATTITUDE at up to ~250 Hz on a
 # companion link, and the position stream must still change between steps; below 1 Hz the

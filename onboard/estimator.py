@@ -166,7 +166,9 @@ class Estimator:
         if isinstance(rec, VfrHud):
             # VFR_HUD has no time field: it is as new as the newest timed sample seen with it.
             self._airspeed = rec.airspeed_mps if math.isfinite(rec.airspeed_mps) else None
-            self._airspeed_boot_s = self._streams["attitude"].last_t
+            self._airspeed_boot_s = (
+                self._streams["attitude"].last_t if rec.time_boot_us is None else rec.time_boot_us * 1e-6
+            )
             return []
         if isinstance(rec, AttitudeQuaternion):
             self._check_quat_reset(rec)

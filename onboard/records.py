@@ -124,7 +124,8 @@ class Heartbeat:
 
 @dataclass(frozen=True, slots=True)
 class VfrHud:
-    """VFR_HUD. The message has no time field: use ``Received.recv_time_s``."""
+    """VFR_HUD. The MAVLink message has no time field (``time_boot_us`` None: use
+    ``Received.recv_time_s``); a ULog airspeed topic read as VfrHud carries its timestamp."""
 
     airspeed_mps: float
     groundspeed_mps: float
@@ -132,6 +133,7 @@ class VfrHud:
     throttle_pct: float
     alt_m: float
     climb_mps: float
+    time_boot_us: int | None = None
 
 
 @dataclass(frozen=True, slots=True)

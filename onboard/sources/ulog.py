@@ -66,11 +66,13 @@ from onboard.records import (
     Received,
     Record,
     VehicleStatus,
+    VfrHud,
     euler_from_quaternion_wxyz,
 )
 
 RATE_TOPICS = ("vehicle_angular_velocity", "vehicle_attitude", "sensor_combined")
 WIND_TOPICS = ("wind", "wind_estimate", "estimator_wind")
+AIRSPEED_TOPICS = ("airspeed_validated", "airspeed")  # PX4 >= v1.12, older: true_airspeed_m_s
 ACTUATOR_TOPICS = ("actuator_outputs", "actuator_servos", "actuator_motors", "actuator_controls_0")
 TOPICS = (
     "vehicle_attitude",
@@ -80,6 +82,7 @@ TOPICS = (
     *ACTUATOR_TOPICS,
     *WIND_TOPICS,
     "vehicle_status",
+    *AIRSPEED_TOPICS,
 )
 _CORE = (Attitude, BodyRates, PositionNed, ActuatorOutputs)
 _ARMING_STATE_ARMED = 2
@@ -185,6 +188,15 @@ class UlogReader:
             use("wind", wind, self._wind_maker(wind))
         if "vehicle_status" in topics:
             use("status", "vehicle_status", self._status)
+        aspd = next(
+            (a for a in AIRSPEED_TOPICS
+             if a in topics and "true_airspeed_m_s" in next(iter(topics[a].values()))),
+            None,
+        )
+        if aspd is not None:
+            inst = min(topics[aspd])
+            topics[aspd] = {inst: topics[aspd][inst]}
+            use("airspeed", aspd, self._airspeed)
 
         streams: list[list[tuple[int, int, Received]]] = []
         order = 0
@@ -326,6 +338,16 @@ class UlogReader:
             ]
 
         return make
+
+    def _airspeed(self, cols: Columns, inst: int) -> list[Record]:
+        """True airspeed as a VfrHud (its other fields NaN). VFR_HUD has no time field, so the
+        record is timed by its place in the merge; the estimator ages it by the attitude."""
+        v = cols["true_airspeed_m_s"].astype(np.float64)
+        mask = self._finite_mask(v, v, limit=MAX_WIND_MPS * 10)
+        self._reject(mask)
+        t = cols["timestamp"][mask].tolist()
+        nan = float("nan")
+        return [VfrHud(float(x), nan, nan, nan, nan, nan, int(tk)) for x, tk in zip(v[mask].tolist(), t)]
 
     def _status(self, cols: Columns, inst: int) -> list[Record]:
         n = len(cols["timestamp"])

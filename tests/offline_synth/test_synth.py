@@ -44,7 +44,9 @@ from onboard.gain_file import ARRAY_NAMES, META_KEY, GainFile, read_gain_file, w
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = {"nominal": REPO / "onboard" / "data" / "mtd_nominal.npz",
-           "gpc": REPO / "onboard" / "data" / "mtd_gpc.npz"}  # fmt: skip
+           "gpc": REPO / "onboard" / "data" / "mtd_gpc.npz",
+           "nominal_va": REPO / "onboard" / "data" / "mtd_nominal_va.npz",  # + airspeed (defaults)
+           "gpc_va": REPO / "onboard" / "data" / "mtd_gpc_va.npz"}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -273,7 +275,7 @@ def test_gpc_operating_gain_bounds_unregularized_error_system(regenerated) -> No
 # ------------------------------------------------------------------ 5. shipped gains
 
 
-@pytest.mark.parametrize("name", ["nominal", "gpc"])
+@pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_regenerating_shipped_gains_reproduces_arrays(af, regenerated, name: str) -> None:  # type: ignore[no-untyped-def]
     """Source: the shipped files themselves (onboard/data), re-synthesized from the inputs their
     metadata records (extra["synth_config"], the airframe by its SHA-256).
