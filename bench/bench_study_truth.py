@@ -39,6 +39,7 @@ from offline_synth.study import (
     CONDITIONS,
     TRUTH_DESCRIPTION,
     TruthCheckConfig,
+    summarize_paired,
     summarize_truth,
     truth_check_markdown,
     truth_flights,
@@ -81,6 +82,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep-flights", type=int, default=20, help="gusts-off flights the sweep gains run on")
     ap.add_argument("--out", default="bench/out/study_truth")
     ap.add_argument(
+        "--paired",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also fly the first N seeds under gusts+noise with the nominal theta (paired.jsonl): "
+        "the parametric part of the error under gusts",
+    )
+    ap.add_argument("--gusts-first", action="store_true", help="fly the gusts+noise flights first")
+    ap.add_argument("--paired-only", action="store_true", help="fly only the paired flights")
+    ap.add_argument(
         "--summarize-only", action="store_true", help="only rebuild the tables from flights.jsonl"
     )
     a = ap.parse_args(argv)
@@ -96,7 +107,10 @@ def main(argv: list[str] | None = None) -> int:
     gains_all = {k: v.gain for k, v in outcomes.items() if k != "nominal"}
     by_cond = {c: {MAIN: outcomes[MAIN].gain} for c in CONDITIONS}
     extra = {"no gusts, no noise": {k: g for k, g in gains_all.items() if k != MAIN}}
-    tcfg = TruthCheckConfig(duration_s=a.duration, pass_length_m=a.pass_length, seed0=a.seed0)
+    order = tuple(CONDITIONS[::-1] if a.gusts_first else CONDITIONS)
+    tcfg = TruthCheckConfig(
+        duration_s=a.duration, pass_length_m=a.pass_length, seed0=a.seed0, conditions=order
+    )
     jl = out / "flights.jsonl"
     done: list[dict[str, Any]] = []
     if jl.exists():
@@ -107,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = {c: [s for s in seeds if (s, c) not in have] for c in CONDITIONS}
     todo_seeds = sorted(set(todo[CONDITIONS[0]]) | set(todo[CONDITIONS[1]]))
     t1 = time.perf_counter()
-    if todo_seeds and not a.summarize_only:
+    if todo_seeds and not (a.summarize_only or a.paired_only):
         with jl.open("a") as f:
 
             def write(r: dict[str, Any]) -> None:
@@ -128,6 +142,33 @@ def main(argv: list[str] | None = None) -> int:
                 on_result=write,
                 extra_gains=extra,
                 extra_seeds=sweep_seeds,
+                skip=frozenset(have),
+            )
+    pj = out / "paired.jsonl"
+    paired: list[dict[str, Any]] = []
+    if pj.exists():
+        paired = [json.loads(line) for line in pj.read_text().splitlines() if line.strip()]
+    p_have = {r["seed"] for r in paired}
+    p_todo = [s for s in seeds[: a.paired] if s not in p_have]
+    if p_todo and not a.summarize_only:
+        ptcfg = dataclasses.replace(tcfg, params="nominal", conditions=("gusts+noise",))
+        with pj.open("a") as f:
+
+            def write_p(r: dict[str, Any]) -> None:
+                f.write(json.dumps(r) + "\n")
+                f.flush()
+                paired.append(r)
+
+            truth_flights(
+                p_todo,
+                outcomes["nominal"].gain,
+                outcomes["nominal"].result.K,
+                {"gusts+noise": {MAIN: outcomes[MAIN].gain}},
+                design,
+                ptcfg,
+                workers=a.workers,
+                progress=True,
+                on_result=write_p,
             )
     t_fly = time.perf_counter() - t1
     res = [r for r in done if r["seed"] in set(seeds)]
@@ -161,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                 }
             )
     verdict = truth_verdict(summary, MAIN)
+    psum = summarize_paired(res, paired)
     n_fl = {c: summary.get(c, {}).get("flights", 0) for c in CONDITIONS}
     report = {
         "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cpu, "
@@ -172,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         "gain_norm": norms,
         "truth_check": summary,
         "sweep": rows,
+        "paired": psum,
         "verdict": verdict,
         "timing_s": {
             "synthesis": t_synth,
@@ -209,6 +252,32 @@ def main(argv: list[str] | None = None) -> int:
             f"| {r['actual_spread_var_reduction_N_pct']:.1f} | {r['actual_spread_var_reduction_E_pct']:.1f} "
             f"| {r['bias_N_mps']:.3f}, {r['bias_E_mps']:.3f} | {r['hrms_mps']:.3f} |"
         )
+    if psum["filters"]:
+        md += [
+            "",
+            f"## The parametric part under gusts ({psum['pairs']} paired flights)",
+            "",
+            "Flight s with θ drawn from Table 5 and flight s with the nominal θ share the gusts and the "
+            "noise; d = estimate(θ_s) − estimate(θ_nominal) is what θ alone does to the estimate.",
+            "",
+            "| Filter | reported σ (N, E, D) m/s | σ of d across flights (N, E, D) m/s "
+            "| mean d (N, E, D) m/s | RMS d (N, E, D) m/s |",
+            "|---|---|---|---|---|",
+        ]
+        for name, x in psum["filters"].items():
+            md.append(
+                f"| {name} | "
+                + " | ".join(
+                    ", ".join(f"{v:.4f}" for v in x[k])
+                    for k in (
+                        "reported_sigma_mps",
+                        "theta_spread_sigma_mps",
+                        "theta_mean_shift_mps",
+                        "theta_rms_shift_mps",
+                    )
+                )
+                + " |"
+            )
     md += [
         "",
         f"Timing: synthesis {t_synth:.0f} s, {report['timing_s']['flights_run']} flights in {t_fly:.0f} s "

@@ -120,6 +120,12 @@ def write_study_figures(d: StudyFigureData, out_dir: str | Path) -> list[dict[st
         ax.plot(t, d.gpc_var[:, i], color="tab:red", lw=1.4, label=f"{d.gpc_label}: reported")
         for (name, v), c in zip(d.other_var.items(), ("tab:green", "tab:purple", "tab:orange")):
             ax.plot(t, v[:, i], color=c, lw=0.9, ls=":", label=f"gPC H∞ ({name}): reported")
+        peak = max(float(np.max(v[:, i])) for v in (d.mc_var, d.ga_var, d.gpc_var, *d.other_var.values()))
+        if peak < 1e-12:  # the uncertain entries do not reach this component: round-off only
+            ax.set_ylim(-1e-3, 1e-2)
+            ax.text(0.5, 0.5, "no parametric variance in this component (every series < 1e-12 m²/s²):\n"
+                    "the uncertain A entries do not reach it", transform=ax.transAxes, ha="center",
+                    va="center", fontsize=10)  # fmt: skip
         ax.set_ylabel(f"Var ŵ_{_NAMES[i]} (m²/s²)")
         ax.set_xlabel("time into the results segment (s)")
         ax.grid(alpha=0.3)

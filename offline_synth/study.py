@@ -17,8 +17,9 @@ and writes DIR/report.md, DIR/report.json and the figures (offline_synth.figures
 
 Variances are those of the track-frame wind components (x along the segment, z down). On a
 north-south segment (heading within 10 deg of 0 or 180, as in the paper and sitl's `passes`)
-these are exactly the variances of w_N, w_E, w_D (a sign flip does not change a variance), and
-the tables say w_N, w_E, w_D; otherwise they say w_x, w_y, w_z.
+these are the variances of w_N, w_E, w_D up to sin^2 of the heading offset (a sign flip does not
+change a variance; 10 deg mixes 3 % of one into the other), and the tables say w_N, w_E, w_D;
+otherwise they say w_x, w_y, w_z.
 """
 
 from __future__ import annotations
@@ -289,6 +290,7 @@ class TruthCheckConfig:
     turbulence: str = "moderate"
     decimate: int = 5  # keep every 5th scored row (10 Hz) of each flight
     conditions: tuple[str, ...] = CONDITIONS
+    params: str = "sampled"  # "nominal": the paired flights (same seed: same gusts and noise, nominal theta)
 
 
 def truth_flight(
@@ -320,7 +322,7 @@ def truth_flight(
             seed=seed,
             duration_s=tcfg.duration_s,
             pass_length_m=tcfg.pass_length_m,
-            params="sampled",
+            params=tcfg.params,
             turbulence="none" if quiet else tcfg.turbulence,
             wind_ned_mps=tcfg.wind_ned_mps,
             sensor_noise=SensorNoise.zero() if quiet else SensorNoise(),
@@ -390,6 +392,7 @@ def truth_flights(
     on_result: Callable[[dict[str, Any]], None] | None = None,
     extra_gains: dict[str, dict[str, GainFile]] | None = None,
     extra_seeds: Sequence[int] = (),
+    skip: frozenset[tuple[int, str]] = frozenset(),
 ) -> list[dict[str, Any]]:
     """Every (seed, condition) flight on a process pool (results in completion order), the
     conditions in turn. `extra_gains[condition]` are also run on the flights of `extra_seeds`
@@ -406,7 +409,7 @@ def truth_flights(
         extra=extra_gains or {},
         extra_seeds=set(extra_seeds),
     )
-    jobs = [(s, c) for c in tcfg.conditions for s in seeds]
+    jobs = [(s, c) for c in tcfg.conditions for s in seeds if (s, c) not in skip]
     workers = workers or min(os.cpu_count() or 1, 8)
     bar = None
     if progress:
@@ -480,6 +483,46 @@ def summarize_truth(results: Sequence[dict[str, Any]], min_fraction: float = 0.8
                 "hrms_mps": float(np.sqrt(np.mean(np.sum(E[:, :2] ** 2, axis=1)))),
             }
         out[cond] = {"flights": len(rs), "filters": per}
+    return out
+
+
+def summarize_paired(
+    sampled: Sequence[dict[str, Any]], nominal: Sequence[dict[str, Any]], condition: str = "gusts+noise"
+) -> dict[str, Any]:
+    """The parametric part of the error under gusts: flight s with theta drawn and flight s with
+    the nominal theta see the same gusts and noise (sitl spawns separate generators for theta,
+    wind and sensors from the seed), so d = est(theta_s) - est(theta_nominal) is what theta alone
+    does to the estimate. Per filter: sigma of d across flights at each step (RMS over steps; the
+    quantity the reported variance claims to describe), the reported sigma on the same rows."""
+    nom = {r["seed"]: r for r in nominal if r["condition"] == condition}
+    pairs = [(r, nom[r["seed"]]) for r in sampled if r["condition"] == condition and r["seed"] in nom]
+    out: dict[str, Any] = {"pairs": len(pairs), "filters": {}}
+    if len(pairs) < 2:
+        return out
+    for name in pairs[0][1]["filters"]:
+        by_k: dict[int, list[tuple[np.ndarray, list[float]]]] = {}
+        for rs, rn in pairs:
+            if name not in rs["filters"]:
+                continue
+            fs, fn = rs["filters"][name], rn["filters"][name]
+            en = dict(zip(fn["k"], fn["err"]))
+            for k, e, v in zip(fs["k"], fs["err"], fs["var"]):
+                if k in en:
+                    by_k.setdefault(k, []).append((np.subtract(e, en[k]), v))
+        need = max(2, math.ceil(0.8 * len(pairs)))
+        ks = [k for k, v in by_k.items() if len(v) >= need]
+        if not ks:
+            continue
+        spread = np.mean([np.var(np.array([d for d, _ in by_k[k]]), axis=0, ddof=1) for k in ks], axis=0)
+        D = np.array([d for k in ks for d, _ in by_k[k]])
+        V = np.array([v for k in ks for _, v in by_k[k]], dtype=float)
+        out["filters"][name] = {
+            "steps": len(ks),
+            "reported_sigma_mps": [float(x) for x in np.sqrt(np.nanmean(V, axis=0))],
+            "theta_spread_sigma_mps": [float(x) for x in np.sqrt(spread)],
+            "theta_mean_shift_mps": [float(x) for x in D.mean(axis=0)],
+            "theta_rms_shift_mps": [float(x) for x in np.sqrt((D**2).mean(axis=0))],
+        }
     return out
 
 
@@ -571,6 +614,7 @@ class StudyConfig:
     truth_flights: int = 0
     truth_duration_s: float = 45.0
     n_trajectories: int = 40
+    high_order: int | None = None  # the second gPC analysis' order (default min(order + 2, 4))
 
     def validate(self) -> None:
         if (self.flight is None) == (self.sitl is None):
@@ -770,6 +814,12 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
         ),
     )
     ga = tm.run("gpc_analysis", lambda: galerkin_analysis(design, K_nom, seg.du, seg.dy, rate))
+    # a higher order as well: with Gaussian xi the metrics are tail-dominated and the Hermite
+    # expansion converges slowly (offline_synth.analysis), so p = 2 alone can sit 20 % off
+    p_hi = cfg.high_order if cfg.high_order is not None else min(cfg.order + 2, 4)
+    ga_hi = tm.run(
+        f"gpc_analysis_p{p_hi}", lambda: galerkin_analysis(design, K_nom, seg.du, seg.dy, rate, order=p_hi)
+    )
     traj = mc_trajectories(design, K_nom, seg, rate, cfg.n_trajectories, np.random.default_rng([cfg.seed, 3]))
     mc_mean_ned = mc.mean_mps @ seg.R_ned_from_track.T
     ga_mean_ned = ga.mean_mps @ seg.R_ned_from_track.T
@@ -778,7 +828,9 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
     runs = {
         f: tm.run(f"gpc_run_{f}", functools.partial(run_on_segment, o.gain, seg)) for f, o in gpcs.items()
     }
-    m_mc, m_ga = var_metrics(mc.var_m2ps2), var_metrics(ga.var_m2ps2)
+    m_mc, m_ga, m_hi = var_metrics(mc.var_m2ps2), var_metrics(ga.var_m2ps2), var_metrics(ga_hi.var_m2ps2)
+    stderr_fn = getattr(mc, "metrics_stderr", None)
+    mc_stderr = stderr_fn() if callable(stderr_fn) else None
     table4: dict[str, Any] = {}
     for f, (_, var_f) in runs.items():
         m_f = var_metrics(var_f)
@@ -852,6 +904,10 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
             "monte_carlo": m_mc,
             "gpc_analysis": m_ga,
             "rel_diff_pct": rel_diff_pct(m_mc, m_ga),
+            "monte_carlo_stderr": mc_stderr,
+            "high_order": p_hi,
+            "gpc_analysis_high_order": m_hi,
+            "rel_diff_high_order_pct": rel_diff_pct(m_mc, m_hi),
             "samples": mc.n_samples,
             "unstable": mc.n_unstable,
             "unstable_fraction": mc.unstable_fraction,
@@ -996,24 +1052,40 @@ def report_markdown(r: dict[str, Any]) -> str:
         f"order-{r['config']['order']} Galerkin system. Largest difference of the means: "
         f"{_f(cc['mean_max_abs_diff_mps'])} m/s.",
         "",
-        "| Component | Metric | Monte Carlo | gPC analysis | Δ % |",
-        "|---|---|---|---|---|",
+        f"| Component | Metric | Monte Carlo | MC std. error | gPC analysis p = {r['config']['order']} | Δ % "
+        f"| gPC analysis p = {cc['high_order']} | Δ % |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    se = cc.get("monte_carlo_stderr") or {}
     for i, c in enumerate(comp):
         for m in METRICS:
             out.append(
-                f"| {c} | {m} | {_f(cc['monte_carlo'][m][i])} | {_f(cc['gpc_analysis'][m][i])} | "
-                f"{_f(cc['rel_diff_pct'][m][i], 2)} |"
+                f"| {c} | {m} | {_f(cc['monte_carlo'][m][i])} | {_f(se[m][i]) if se else '—'} "
+                f"| {_f(cc['gpc_analysis'][m][i])} | {_f(cc['rel_diff_pct'][m][i], 2)} "
+                f"| {_f(cc['gpc_analysis_high_order'][m][i])} "
+                f"| {_f(cc['rel_diff_high_order_pct'][m][i], 2)} |"
             )
     worst = max(
         (abs(x) for m in METRICS for x in cc["rel_diff_pct"][m] if x is not None and math.isfinite(x)),
         default=math.nan,
     )
+    worst_hi = max(
+        (
+            abs(x)
+            for m in METRICS
+            for x in cc["rel_diff_high_order_pct"][m]
+            if x is not None and math.isfinite(x)
+        ),
+        default=math.nan,
+    )
     verdict = "within" if worst <= 5 else "NOT within"
     out += [
         "",
-        f"Worst disagreement: {worst:.2f} % ({verdict} the 5 % target; components with no parametric "
-        f"variance, shown 0, excluded).",
+        f"Worst disagreement at p = {r['config']['order']}: {worst:.2f} % ({verdict} the 5 % target), at "
+        f"p = {cc['high_order']}: {worst_hi:.2f} % (components with no parametric variance, shown 0, "
+        "excluded). With Gaussian ξ the metrics are dominated by draws near the stability boundary of "
+        "A(ξ) − K C: the Monte Carlo's own standard error is several % and the Hermite expansion "
+        "converges slowly (see offline_synth/analysis.py).",
         "",
     ]
     out += [

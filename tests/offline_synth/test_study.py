@@ -20,7 +20,8 @@ from offline_synth.study import (
 
 
 def test_small_study_writes_every_file_with_the_expected_keys(tmp_path):
-    """A 20 s sitl flight, order 1, 24 Monte Carlo draws, one formulation: every output exists.
+    """A 28 s sitl flight (rows >= 20 s into a segment are scored), order 1, 24 Monte Carlo
+    draws, one formulation: every output exists.
 
     Expected keys: Table 4's layout (Max, RMS, Avg of w_N, w_E, w_D per filter, % Delta from the
     nominal filter; the paper's Table 4). Expected values: the % Delta recomputed by its closed
@@ -28,8 +29,8 @@ def test_small_study_writes_every_file_with_the_expected_keys(tmp_path):
     """
     out = tmp_path / "study"
     cfg = StudyConfig(
-        out_dir=str(out), sitl="passes", seed=3, duration_s=20.0, samples=24, order=1,
-        formulations=("blockwise",), workers=1, progress=False, n_trajectories=4,
+        out_dir=str(out), sitl="passes", seed=3, duration_s=28.0, samples=24, order=1,
+        formulations=("blockwise",), workers=1, progress=False, n_trajectories=4, high_order=2,
     )  # fmt: skip
     r = run_study(cfg)
     names = {"report.md", "report.json", "fig3_mc_nominal.png", "fig5_mean_wind.png",
@@ -38,7 +39,9 @@ def test_small_study_writes_every_file_with_the_expected_keys(tmp_path):
     for png in names - {"report.md", "report.json"}:
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     j = json.loads((out / "report.json").read_text())
-    assert j == json.loads(json.dumps(r, default=lambda x: None)) or j["format"] == "windgpc-study/1"
+    assert j["format"] == r["format"] == "windgpc-study/1"
+    assert {"table4", "crosscheck", "mean_wind_error", "timing_s", "figures", "segment"} <= set(j)
+    assert set(j["table4"]["blockwise"]) >= {"label", "gamma", "gain_norm", "nominal", "gpc", "pct_reduction"}
     assert j["components"] == ["w_N", "w_E", "w_D"]  # passes flies north: a N-S segment
     t = j["table4"]["blockwise"]
     for who in ("nominal", "gpc", "pct_reduction"):
