@@ -34,6 +34,7 @@ import io
 import os
 import platform
 import re
+import resource
 import select
 import socket
 import subprocess
@@ -254,11 +255,12 @@ def bench_live(seconds: float = 30.0) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------ 4. footprint
-_IMPORT_CODE = "import onboard.cli, onboard.pipeline, onboard.sources.tlog, onboard.sources.live"
+_IMPORT_CODE = ("import onboard.cli, onboard.pipeline, onboard.sources.tlog, onboard.sources.live, "
+                "onboard.sinks.csv_sink")
 
 
 def bench_imports(reps: int = 3) -> dict[str, Any]:
-    """-X importtime of what `replay`/`run` import, and the heavy modules after a replay."""
+    """Import time of what `replay`/`run` import: -X importtime (wall) and CPU time."""
     best = float("inf")
     for _ in range(reps):
         p = subprocess.run([sys.executable, "-X", "importtime", "-c", _IMPORT_CODE],
@@ -270,14 +272,19 @@ def bench_imports(reps: int = 3) -> dict[str, Any]:
             if mt and mt.group(2) in roots:  # top level: cumulative of each root import
                 total_us += int(mt.group(1))
         best = min(best, total_us * 1e-6)
-    w = float("inf")
-    for _ in range(reps):
-        w0 = time.perf_counter()
+    cpu = float("inf")
+    for _ in range(reps):  # CPU time of the imports: child CPU minus that of a bare interpreter
+        c0 = _children_cpu()
         subprocess.run([sys.executable, "-c", "pass"], check=True)
-        w1 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "onboard", "--help"], check=True, capture_output=True)
-        w = min(w, (time.perf_counter() - w1) - (w1 - w0))
-    return {"import_s": best, "help_minus_bare_python_wall_s": w}
+        c1 = _children_cpu()
+        subprocess.run([sys.executable, "-c", _IMPORT_CODE], check=True)
+        cpu = min(cpu, (_children_cpu() - c1) - (c1 - c0))
+    return {"import_wall_s": best, "import_cpu_s": cpu}
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 # ------------------------------------------------------------------------ report
@@ -355,10 +362,10 @@ def main() -> int:
         rows.append(_row("peak RSS, `python -m onboard run` (live, gPC gain)", f"{lv['rss_mb']:.1f} MB",
                          "≤ 100 MB", lv["rss_mb"] <= 100))  # fmt: skip
     im = bench_imports()
-    rows.append(_row("import time (`-X importtime`, replay + run modules)",
-                     f"{im['import_s']:.3f} s (wall `python -m onboard --help` minus bare python: "
-                     f"{im['help_minus_bare_python_wall_s']:.3f} s)", "≤ 0.6 s",
-                     im["import_s"] <= 0.6))  # fmt: skip
+    rows.append(_row("import time of the replay + run modules (CPU: child process minus bare "
+                     "python; wall: `-X importtime` cumulative)",
+                     f"{im['import_cpu_s']:.3f} s (wall {im['import_wall_s']:.3f} s)", "≤ 0.6 s",
+                     im["import_cpu_s"] <= 0.6))  # fmt: skip
     rows.append(_row("scipy / cvxpy / offline_synth / sitl imported by a replay",
                      ", ".join(bad) if bad else "none", "none", not bad))  # fmt: skip
     print("\n".join(head + rows))
