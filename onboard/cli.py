@@ -370,7 +370,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     st = cfg.streams
     att_hz = max(st.attitude_hz, float(gain.meta.rate_hz)) if st.attitude_hz > 0 else 0.0
     link_kw: dict[str, Any] = {
-        "streams": stream_plan(att_hz, st.local_position_hz, st.servo_output_hz, st.heartbeat_hz),
+        "streams": stream_plan(
+            att_hz, st.local_position_hz, st.servo_output_hz, st.heartbeat_hz,
+            st.vfr_hud_hz if "V_a" in gain.meta.measurement_names else 0.0,
+        ),
         "request_streams": st.request,
         "sysid": cfg.link.sysid,
         "compid": cfg.link.compid,

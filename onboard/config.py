@@ -4,10 +4,10 @@ The file holds the same settings as the command-line flags; a flag given on the 
 line overrides the file. Every key is optional; unknown keys and values of the wrong type
 are errors (one line naming the key, exit status 2). Relative paths in a file are taken
 relative to the file's directory (so a systemd unit can point at ``/etc/windgpc/onboard.toml``
-holding ``gain = "mtd_gpc.npz"``); relative paths on the command line relative to the
+holding ``gain = "mtd_gpc_va.npz"``); relative paths on the command line relative to the
 working directory. Layout (see ``deploy/onboard.example.toml``)::
 
-    gain = "/etc/windgpc/mtd_gpc.npz"   # default: the shipped MTD gPC gain
+    gain = "/etc/windgpc/mtd_gpc_va.npz"  # default: the shipped MTD gPC gain (with airspeed)
     duration_s = 0                        # run: stop after this many seconds (0 = run until stopped)
     summary_json = ""                     # write the end-of-run summary as JSON here
     status_interval_s = 0                 # run: print rates/rows to stderr every N s (0 = never)
@@ -22,6 +22,7 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     attitude_hz = 50.0
     local_position_hz = 30.0
     servo_output_hz = 10.0
+    vfr_hud_hz = 10.0                     # airspeed; requested only when the gain measures it
     heartbeat_hz = 1.0
     request = true
 
@@ -87,6 +88,7 @@ class StreamConfig:
     local_position_hz: float = 30.0
     servo_output_hz: float = 10.0
     heartbeat_hz: float = 1.0
+    vfr_hud_hz: float = 10.0  # requested only when the gain measures the airspeed
     request: bool = True
 
 

@@ -50,7 +50,7 @@ from onboard.mavlink.encode import Encoder
 from onboard.pipeline import RateMeter, record_kind
 from onboard.records import CommandAck, Heartbeat, Received
 
-MSG_ID = {"HEARTBEAT": 0, "ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "SERVO_OUTPUT_RAW": 36}
+MSG_ID = {"HEARTBEAT": 0, "ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "SERVO_OUTPUT_RAW": 36, "VFR_HUD": 74}
 MAV_AUTOPILOT_INVALID = 8
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 DEFAULT_UDP_HOST = "127.0.0.1"
@@ -124,10 +124,12 @@ class StreamRequest:
 
 
 def stream_plan(attitude_hz: float = 50.0, local_position_hz: float = 30.0,
-                servo_output_hz: float = 10.0, heartbeat_hz: float = 1.0) -> tuple[StreamRequest, ...]:
+                servo_output_hz: float = 10.0, heartbeat_hz: float = 1.0,
+                vfr_hud_hz: float = 0.0) -> tuple[StreamRequest, ...]:
     """The requests for the filter's inputs (a rate of 0 leaves that stream alone)."""
     rates = (("ATTITUDE", attitude_hz), ("LOCAL_POSITION_NED", local_position_hz),
-             ("SERVO_OUTPUT_RAW", servo_output_hz), ("HEARTBEAT", heartbeat_hz))
+             ("SERVO_OUTPUT_RAW", servo_output_hz), ("HEARTBEAT", heartbeat_hz),
+             ("VFR_HUD", vfr_hud_hz))
     return tuple(StreamRequest(n, MSG_ID[n], float(r)) for n, r in rates if r > 0)
 
 
