@@ -36,10 +36,12 @@ The residual is the evidence of the solve; the bound itself is checked afterward
 inequality with this P, O(n^3) products and Cholesky factorizations) and, where affordable, by
 the Hamiltonian-bisection norm (verify.hinf_norm); synthesize.synthesize_kronecker does both.
 
-Measured (MTD, Table 3 entries, p = 1..3, up to 840 states): gamma* within the 5 % bracket of
-the dense gamma-iteration; 25-60 quasi-Newton steps per synthesis in total; one step costs about
-1.8 s CPU at 1 800 states and 15 s at 4 140 (one thread, dominated by the two symmetric
-products of P W P). Limitation: the block-diagonal approximation of the Newton operator needs
+Measured (MTD, Table 3 entries, p = 1..3, up to 840 states against the dense route): gamma*
+within the 5 % bracket above the dense gamma-iteration's; 53-95 quasi-Newton steps per synthesis
+in total (6-7 solves); one step costs about 1.5 s CPU at 1 800 states (one thread; 74 steps,
+117 s CPU for the 14-entry p = 2 case) and about 21 s CPU at 4 140 (two threads), dominated by
+the two symmetric products of P W P and the block congruences.
+Limitation: the block-diagonal approximation of the Newton operator needs
 the xi-coupling to be moderate against the closed-loop damping; on random problems with
 coupling 0.3 x randn against a 0.4 1/s margin the iteration stalls (SynthesisError; the dense
 solver is then the route).
