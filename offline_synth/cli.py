@@ -139,6 +139,14 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help="riccati (gamma-iteration, fast) or lmi (Eq. 49, cvxpy + Clarabel)",
     )
     p.add_argument(
+        "--solver",
+        default="dense",
+        choices=("dense", "structured"),
+        help="Riccati solver: dense (Hamiltonian Schur) or structured (Kronecker form, quasi-Newton "
+        "from the block-diagonal solution, bounded-real certificate; blockwise only; for "
+        "hundreds to thousands of states)",
+    )
+    p.add_argument(
         "--formulation",
         default="blockwise",
         choices=("exact", "eps", "blockwise"),
@@ -154,6 +162,16 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         "--cutoff", type=float, default=None, help="mean-wind low-pass cutoff in Hz (default 0.05)"
     )
+    p.add_argument(
+        "--airspeed",
+        action="store_true",
+        help="beyond the paper: measure the airspeed too (VFR_HUD.airspeed, 10th measurement); "
+        "removes the along-track bias an autopilot's airspeed drift causes",
+    )
+    p.add_argument(
+        "--airspeed-noise", type=float, default=0.3, metavar="M_S",
+        help="noise weight of the airspeed measurement in m/s (default 0.3)",
+    )  # fmt: skip
     p.add_argument("--airframe", metavar="FILE", help="airframe TOML (default: built-in MTD)")
     p.add_argument("--out", required=True, metavar="FILE", help="gain file to write (.npz)")
     p.set_defaults(handler=_cmd_synth)
@@ -179,11 +197,14 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     aug = AugmentConfig()
     if args.cutoff is not None:
         aug = dataclasses.replace(aug, lowpass_cutoff_hz=args.cutoff)
+    if args.airspeed:
+        aug = dataclasses.replace(aug, measure_airspeed=True, noise_airspeed_mps=args.airspeed_noise)
     base = dict(
         order=args.order,
         family=args.family,
         rate_hz=args.rate,
         method=args.method,
+        solver=args.solver,
         formulation=args.formulation,
         eps=args.eps,
         gamma_factor=args.gamma_factor,
