@@ -71,6 +71,10 @@ def synth(overrides: dict[str, Any], nominal: bool = False) -> Any:
     return synthesize_gain(af, cfg, linearize(af))
 
 
+def _ratio_pct(sig: float, sig_nom: float) -> float:
+    return float("nan") if sig_nom < 1e-9 else 100 * (1 - (sig / sig_nom) ** 2)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=50)
@@ -192,10 +196,13 @@ def main(argv: list[str] | None = None) -> int:
                     "gain_norm": norms[name],
                     "reported_var_reduction_N_pct": 100
                     * (1 - (r["reported_sigma_mps"][0] / n["reported_sigma_mps"][0]) ** 2),
-                    "actual_spread_var_reduction_N_pct": 100
-                    * (1 - (r["spread_sigma_mps"][0] / n["spread_sigma_mps"][0]) ** 2),
-                    "actual_spread_var_reduction_E_pct": 100
-                    * (1 - (r["spread_sigma_mps"][1] / n["spread_sigma_mps"][1]) ** 2),
+                    # a spread at round-off (< 1e-9 m/s: every flight gives the same error) has no ratio
+                    "actual_spread_var_reduction_N_pct": _ratio_pct(
+                        r["spread_sigma_mps"][0], n["spread_sigma_mps"][0]
+                    ),
+                    "actual_spread_var_reduction_E_pct": _ratio_pct(
+                        r["spread_sigma_mps"][1], n["spread_sigma_mps"][1]
+                    ),
                     "bias_N_mps": r["bias_mps"][0],
                     "bias_E_mps": r["bias_mps"][1],
                     "hrms_mps": r["hrms_mps"],
@@ -238,7 +245,8 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Variance reduction = 1 − σ²(filter)/σ²(nominal) for w_N (reported: the filter's own variance "
         "vs the gPC-analysis variance of the nominal filter; actual: the spread of the error "
-        "across flights).",
+        "across flights; nan where the spread is at round-off, < 1e-9 m/s, i.e. every flight gives the same "
+        "error: with gusts and noise off the trim-referenced front end makes the estimate independent of θ).",
         "",
         "| Filter | flights | γ | ‖K‖ | reported var. reduction w_N % "
         "| actual spread reduction w_N % | w_E % "
