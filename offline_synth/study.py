@@ -534,6 +534,14 @@ def truth_verdict(summary: dict[str, Any], gpc_name: str) -> str:
         if not n or not g or not n["steps"] or not g["steps"]:
             continue
         rep = 100 * (1 - (g["reported_sigma_mps"][0] / n["reported_sigma_mps"][0]) ** 2)
+        if n["spread_sigma_mps"][0] < 1e-9:  # every flight gives the same error
+            lines.append(
+                f"{cond} ({per['flights']} flights): the gPC filter reports {rep:.1f} % less w_N variance "
+                f"than the study assigns the nominal filter, but the actual error is the same in every "
+                f"flight for both filters (spread {n['spread_sigma_mps'][0]:.1e} and "
+                f"{g['spread_sigma_mps'][0]:.1e} m/s, round-off): θ does not move the estimate at all."
+            )
+            continue
         act = 100 * (1 - (g["spread_sigma_mps"][0] / n["spread_sigma_mps"][0]) ** 2)
         acte = 100 * (1 - (g["spread_sigma_mps"][1] / n["spread_sigma_mps"][1]) ** 2)
         dh = g["hrms_mps"] - n["hrms_mps"]
