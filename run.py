@@ -58,6 +58,11 @@ def main(argv: list[str]) -> int:
     cmd, rest = argv[0], argv[1:]
     ensure_env()
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    # One BLAS thread per process unless the user says otherwise: the synthesis and the Monte
+    # Carlo run their own processes, and OpenBLAS threads spinning against each other on a
+    # 2-core machine made a 1 s synthesis take 26 s.
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    env.setdefault("OMP_NUM_THREADS", "1")
     if cmd == "demo":
         args = [str(PY), "-m", "sitl", "demo", *rest]
     elif cmd == "test":
