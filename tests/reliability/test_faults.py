@@ -220,7 +220,10 @@ def test_ekf_yaw_reset_only(tmp_path: Path) -> None:
     run = fly_into_runtime(tmp_path, [f"ekf-reset@{T_FAULT}:0,0,5"])
     check_common(run)
     resets = [r for r in run.rows if r["reason"].startswith("EKF reset")]
-    assert resets and any("yaw jumped 5.0 deg" in r["reason"] for r in resets)
+    yaw = [float(r["reason"].split("yaw jumped ")[1].split(" deg")[0]) for r in resets
+           if "yaw jumped" in r["reason"]]
+    # 5 deg injected; the detector subtracts the body rates' yaw over dt (small in straight flight)
+    assert yaw and abs(yaw[0] - 5.0) <= 0.5, [r["reason"] for r in resets]
     check_recovery(run, T_FAULT, T_FAULT + PERIOD_S)
 
 
