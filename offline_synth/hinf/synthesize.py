@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Literal
 
 import numpy as np
@@ -101,21 +102,18 @@ def verified_result(
             f"H-inf {route.method}: verified norm {achieved:.6g} exceeds the bound "
             f"gamma={route.gamma:.6g}{hint}"
         )
+    return _result(route, gamma_factor, route.solver_status, abscissa, achieved, route.diagnostics)
+
+
+def _result(route: RouteSolution, gamma_factor: float, status: str, abscissa: float, achieved: float,
+            diagnostics: Mapping[str, float]) -> HinfResult:
+    """The evidence-carrying result of a route (its K and gamma) once it has been verified."""
     return HinfResult(
-        K=route.K,
-        gamma=route.gamma,
-        gamma_opt=route.gamma_opt,
-        gamma_factor=gamma_factor,
-        method=route.method,
-        solver_status=route.solver_status,
-        solve_time_s=route.solve_time_s,
-        residual=route.residual,
-        spectral_abscissa=abscissa,
-        hinf_norm_verified=achieved,
-        regularization=route.regularization,
-        iterations=route.iterations,
-        diagnostics=route.diagnostics,
-    )
+        K=route.K, gamma=route.gamma, gamma_opt=route.gamma_opt, gamma_factor=gamma_factor,
+        method=route.method, solver_status=status, solve_time_s=route.solve_time_s,
+        residual=route.residual, spectral_abscissa=abscissa, hinf_norm_verified=achieved,
+        regularization=route.regularization, iterations=route.iterations, diagnostics=diagnostics,
+    )  # fmt: skip
 
 
 def synthesize_kronecker(
@@ -177,18 +175,5 @@ def synthesize_kronecker(
     )
     how = "Hamiltonian bisection + bounded-real certificate" if math.isfinite(ham) else \
         "bounded-real certificate"
-    return HinfResult(
-        K=route.K,
-        gamma=route.gamma,
-        gamma_opt=route.gamma_opt,
-        gamma_factor=gamma_factor,
-        method=route.method,
-        solver_status=f"{route.solver_status}; verified by {how}",
-        solve_time_s=route.solve_time_s,
-        residual=route.residual,
-        spectral_abscissa=cert.spectral_abscissa,
-        hinf_norm_verified=achieved,
-        regularization=route.regularization,
-        iterations=route.iterations,
-        diagnostics=diagnostics,
-    )
+    return _result(route, gamma_factor, f"{route.solver_status}; verified by {how}",
+                   cert.spectral_abscissa, achieved, diagnostics)  # fmt: skip
