@@ -7,7 +7,12 @@ The filter with gain K designed on one model, run with the uncertain model (Eq. 
 - `monte_carlo_analysis`: draw xi, simulate Eq. (55) per draw (exact ZOH; all draws of a chunk
   at once in modal coordinates, process pool, seeded, progress bar) and return the sample
   variance with the standard error of each metric. Draws whose A_A(xi) - K C_A is unstable are
-  counted and, by default, left out of the statistics.
+  counted and, by default, left out of the statistics. The draws are made up front from the
+  one Generator and split into chunks by their count alone, and the chunk sums are added in
+  chunk order, so the result is the same bit for bit in this process, on a process pool or on
+  any `concurrent.futures.Executor` (e.g. Dask distributed's `Client.get_executor()`).
+Uncertain physical coefficients (uncertainty.params_model) move B as well as A: the xi-terms of
+B_A(xi) enter both analyses (Eq. 55 has B_A(xi) u).
 Inputs u, y are the perturbation sequences the runtime feeds the filter, shape (T, n_u), (T, n_y).
 
 What the comparison of the two can and cannot show (measured on `synthetic_flight`, the nominal
@@ -38,7 +43,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
@@ -174,6 +179,20 @@ def _closed_loop_blocks(design: Design, K: np.ndarray) -> tuple[np.ndarray, np.n
     return Acl0, Bin, terms
 
 
+def _input_terms(design: Design, n_y: int) -> list[np.ndarray] | None:
+    """The xi-terms of [B_A(xi), K] (Eq. 55): [B_k, 0] padded for the zeta states, or None when
+    no term moves B (uncertain A entries, the paper's case)."""
+    if not any(np.any(Bk != 0) for Bk in design.model.B_list):
+        return None
+    n_a, n_u = design.aug.B.shape
+    out = []
+    for Bk in design.model.B_list:
+        T = np.zeros((n_a, n_u + n_y))
+        T[: Bk.shape[0], : Bk.shape[1]] = Bk
+        out.append(T)
+    return out
+
+
 def _simulate(Phi: np.ndarray, Gam: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     forcing = inputs @ Gam.T
     x = np.zeros(Phi.shape[0])
@@ -192,7 +211,8 @@ def galerkin_analysis(
     basis: Basis = make_basis(design.model.n_xi, design.config.order if order is None else order,
                               design.config.family)  # fmt: skip
     n_a = Acl0.shape[0]
-    zero_b = [np.zeros_like(Bin) for _ in terms]
+    b_terms = _input_terms(design, K.shape[1])
+    zero_b = [np.zeros_like(Bin) for _ in terms] if b_terms is None else b_terms
     dummy = np.zeros((1, n_a))
     gs = galerkin_system(basis, Acl0, terms, Bin, zero_b, np.zeros((n_a, 1)), dummy,
                          np.zeros((1, 1)), dummy)  # fmt: skip
@@ -205,7 +225,8 @@ def galerkin_analysis(
 
 _COND_MAX = 1e8  # eigenvector condition number above which a draw takes the direct route
 _TIME_BLOCK = 128  # steps of forcing precomputed per GEMM
-_CHUNK_DRAWS = 500  # draws simulated together
+_CHUNK_DRAWS = 500  # draws simulated together (at most)
+_MIN_CHUNKS = 8  # chunks of a run (enough for 8 workers); the split depends on n_samples only
 _GROUPS = 20  # independent groups of random draws, for the jackknife standard error
 _SOBOL_REPLICATES = 8  # independent scramblings of the Sobol sequence (randomized QMC error)
 
@@ -223,6 +244,7 @@ class _McJob:
     wind_idx: list[int]
     w_ref: np.ndarray  # (T, 3) nominal (xi = 0) wind estimate, subtracted before summing
     include_unstable: bool
+    bterms: list[np.ndarray] | None = None  # xi-terms of Bin (uncertain B), None: Bin is certain
 
 
 @dataclass(frozen=True)
@@ -244,7 +266,8 @@ def _simulate_direct(A: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: flo
 def _modal_blocks(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.ndarray, dt: float,
                   wind_idx: list[int]) -> Iterator[tuple[int, np.ndarray]]:
     """Wind estimates of d draws at once in modal coordinates, one block of steps at a time:
-    yields (k0, w) with w (tb, d, 3) the estimates at steps k0 .. k0 + tb - 1.
+    yields (k0, w) with w (tb, d, 3) the estimates at steps k0 .. k0 + tb - 1. Bin is (n, m),
+    or (d, n, m) when the input matrix differs per draw.
 
     A = V diag(lam) V^-1 (diagonalizable) gives the exact ZOH
         Phi = V diag(e^{lam dt}) V^-1,  Gamma = V diag((e^{lam dt} - 1) / lam) V^-1 B,
@@ -259,7 +282,7 @@ def _modal_blocks(lam: np.ndarray, V: np.ndarray, Bin: np.ndarray, inputs: np.nd
     small = np.abs(ldt) < 1e-8
     phi1 = np.where(small, dt * (1.0 + 0.5 * ldt), np.expm1(ldt) / np.where(small, 1.0, lam))
     lam_d = np.exp(ldt)  # (d, n)
-    Gm = phi1[:, :, None] * np.linalg.solve(V, np.broadcast_to(Bin, (d, *Bin.shape)))  # (d, n, m)
+    Gm = phi1[:, :, None] * np.linalg.solve(V, np.broadcast_to(Bin, (d, *Bin.shape[-2:])))  # (d, n, m)
     # (m, d n 2) real: input -> interleaved (Re, Im) of every mode of every draw
     G_pair = np.ascontiguousarray(np.stack([Gm.real, Gm.imag], axis=-1).transpose(2, 0, 1, 3))
     G_pair = G_pair.reshape(Gm.shape[2], d * n * 2)
@@ -298,6 +321,9 @@ def _mc_chunk(job: _McJob) -> _McSums:
     d = job.xis.shape[0]
     T = job.inputs.shape[0]
     A = job.Acl0[None, :, :] + np.einsum("dk,kij->dij", job.xis, np.stack(job.terms))
+    # [B_A(xi_d), K] per draw where B is uncertain (physical coefficients), else one Bin
+    Bin = job.Bin if job.bterms is None else (
+        job.Bin[None, :, :] + np.einsum("dk,kij->dij", job.xis, np.stack(job.bterms)))  # fmt: skip
     lam, V = np.linalg.eig(A)
     unstable = lam.real.max(axis=1) >= 0.0
     use = np.ones(d, dtype=bool) if job.include_unstable else ~unstable
@@ -310,13 +336,15 @@ def _mc_chunk(job: _McJob) -> _McSums:
     if modal.any():
         onehot = np.zeros((int(modal.sum()), G))
         onehot[np.arange(onehot.shape[0]), job.groups[modal]] = 1.0
-        for k0, w in _modal_blocks(lam[modal], V[modal], job.Bin, job.inputs, job.dt, job.wind_idx):
+        Bm = Bin if job.bterms is None else Bin[modal]
+        for k0, w in _modal_blocks(lam[modal], V[modal], Bm, job.inputs, job.dt, job.wind_idx):
             tb = w.shape[0]
             dev = np.ascontiguousarray((w - job.w_ref[k0 : k0 + tb, None, :]).transpose(0, 2, 1))
             s1[:, k0 : k0 + tb] += (dev @ onehot).transpose(2, 0, 1)  # (tb, 3, d) @ (d, G)
             s2[:, k0 : k0 + tb] += ((dev * dev) @ onehot).transpose(2, 0, 1)
     for i in np.flatnonzero(direct):
-        dev1 = _simulate_direct(A[i], job.Bin, job.inputs, job.dt, job.wind_idx) - job.w_ref
+        Bi = Bin if job.bterms is None else Bin[i]
+        dev1 = _simulate_direct(A[i], Bi, job.inputs, job.dt, job.wind_idx) - job.w_ref
         s1[job.groups[i]] += dev1
         s2[job.groups[i]] += dev1**2
     n_used = np.bincount(job.groups[use], minlength=G)
@@ -385,10 +413,14 @@ def monte_carlo_analysis(
     progress: bool = False,
     sampler: str = "random",
     include_unstable: bool = False,
+    executor: Executor | None = None,
 ) -> VarianceSeries:
     """Monte Carlo of Eq. (55) over xi (Gaussian or uniform, per the design's family).
 
-    workers: processes (default min(cpu count, 8)); 1 runs in this process. sampler: "random"
+    workers: processes (default min(cpu count, 8)); 1 runs in this process. executor: run the
+    chunks on this `concurrent.futures.Executor` instead (e.g. Dask distributed's
+    `Client.get_executor()`; workers is then ignored): the same result bit for bit, because
+    the draws, the chunks and the order of the sums do not depend on who runs them. sampler: "random"
     (i.i.d.) or "sobol" (randomized quasi-Monte Carlo), see `_draws`. include_unstable: keep the
     draws whose A(xi) - K C is unstable in the statistics (they are finite over a finite run;
     this is the quantity the Hermite gPC expansion approximates) instead of leaving them out.
@@ -407,11 +439,13 @@ def monte_carlo_analysis(
     wind_idx = list(design.aug.wind_state_indices)
     w_ref = _simulate_direct(Acl0, Bin, inputs, dt, wind_idx)
     workers = workers or min(os.cpu_count() or 1, 8)
-    n_chunks = max(workers * 2 if workers > 1 else 1, -(-n_samples // _CHUNK_DRAWS))
+    # the split depends on n_samples only (never on workers or the executor): same sums, same bits
+    n_chunks = max(_MIN_CHUNKS, -(-n_samples // _CHUNK_DRAWS))
     bounds = np.array_split(np.arange(n_samples), min(n_samples, n_chunks))
+    bterms = _input_terms(design, K.shape[1])
     jobs = [
         _McJob(Acl0, Bin, terms, xis[b], groups[b], n_groups, inputs, dt, wind_idx, w_ref,
-               include_unstable)
+               include_unstable, bterms)
         for b in bounds if len(b)
     ]  # fmt: skip
     T = inputs.shape[0]
@@ -424,16 +458,27 @@ def monte_carlo_analysis(
         from tqdm import tqdm
 
         bar = tqdm(total=n_samples, desc="Monte Carlo", unit="draw")
-    pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+    pool = ProcessPoolExecutor(max_workers=workers) if executor is None and workers > 1 else None
+    ex = executor if executor is not None else pool
     try:
-        results = pool.map(_mc_chunk, jobs) if pool is not None else map(_mc_chunk, jobs)
-        for job, res in zip(jobs, results):
+        if ex is None:
+            results = []
+            for job in jobs:
+                results.append(_mc_chunk(job))
+                if bar is not None:
+                    bar.update(len(job.xis))
+        else:
+            futs = [ex.submit(_mc_chunk, job) for job in jobs]
+            size = {id(f): len(j.xis) for f, j in zip(futs, jobs)}
+            for f in as_completed(futs):  # progress as chunks finish; the sums below in chunk order
+                if bar is not None:
+                    bar.update(size[id(f)])
+            results = [f.result() for f in futs]
+        for res in results:
             s1 += res.s1
             s2 += res.s2
             n_used += res.n_used
             n_unstable += res.n_unstable
-            if bar is not None:
-                bar.update(len(job.xis))
     finally:
         if pool is not None:
             pool.shutdown()

@@ -67,14 +67,27 @@ def _add_study(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument("--params", default="sampled", choices=("sampled", "nominal"),
                    help="sitl truth coefficients: a Table 5 draw (default) or nominal")  # fmt: skip
     p.add_argument("--samples", type=int, default=1000, help="Monte Carlo draws (default 1000)")
-    p.add_argument("--uncertain", nargs="+", metavar="ROW,COL",
-                   help="uncertain A entries, 1-based (default: 7,7 9,7 11,7 as in the paper)")  # fmt: skip
+    unc = p.add_mutually_exclusive_group()
+    unc.add_argument("--uncertain", nargs="+", metavar="ROW,COL",
+                     help="uncertain A entries, 1-based (default: 7,7 9,7 11,7 as in the paper)")  # fmt: skip
+    unc.add_argument("--uncertain-params", metavar="NAMES",
+                     help="instead: uncertain Table 5 coefficients, comma separated (e.g. CX0,CZ0,Cm0), "
+                     "or 'all' (correlated A and B entries)")  # fmt: skip
     p.add_argument("--order", type=int, default=2, help="gPC order p (default 2)")
+    p.add_argument("--solver", default="dense", choices=("dense", "structured"),
+                   help="gPC synthesis Riccati solver: dense, or structured (blockwise only; for "
+                   "hundreds to thousands of states, e.g. 14 entries at p = 2)")  # fmt: skip
     p.add_argument("--formulation", default="blockwise", choices=("exact", "eps", "blockwise"),
                    help="the gPC filter of the figures and truth check (Table 4 shows all 3)")  # fmt: skip
     p.add_argument("--gain-nominal", metavar="FILE", help="use this nominal gain file")
     p.add_argument("--gain-gpc", metavar="FILE", help="use this gPC gain file")
-    p.add_argument("--workers", type=int, default=None, help="Monte Carlo / truth-check processes")
+    p.add_argument("--workers", type=int, default=None,
+                   help="Monte Carlo / truth-check processes (--scheduler local: Dask workers, "
+                   "default 2)")  # fmt: skip
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the Monte Carlo and the truth check on Dask distributed: a scheduler address "
+                   "(tcp://HOST:8786), or 'local' for a LocalCluster on 127.0.0.1; same results as "
+                   "without (needs windgpc[dask])")  # fmt: skip
     p.add_argument("--truth-flights", type=int, default=0, metavar="N",
                    help="also run the truth check with N sitl flights per condition (slow)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -84,14 +97,19 @@ def _add_study(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from offline_synth.study import StudyConfig, run_study
-    from offline_synth.uncertainty import parse_entries
+    from offline_synth.uncertainty import parse_entries, parse_params
 
+    params = None
+    if args.uncertain_params is not None:
+        text = args.uncertain_params.strip()
+        params = ("all",) if text == "all" else tuple(parse_params(text))
     cfg = StudyConfig(
         out_dir=args.out, flight=args.flight, truth=args.truth, sitl=args.sitl, seed=args.seed,
         duration_s=args.duration, params=args.params, samples=args.samples,
         uncertain=tuple(parse_entries(args.uncertain)) if args.uncertain else None, order=args.order,
         formulation=args.formulation, gain_nominal=args.gain_nominal, gain_gpc=args.gain_gpc,
         workers=args.workers, progress=not args.no_progress, truth_flights=args.truth_flights,
+        uncertain_params=params, solver=args.solver, scheduler=args.scheduler,
     )  # fmt: skip
     r = run_study(cfg)
     t = r["table4"][cfg.formulation]

@@ -15,6 +15,16 @@
    simulated, scored against the truth (mean-wind RMS error, sitl.score);
 and writes DIR/report.md, DIR/report.json and the figures (offline_synth.figures).
 
+What is uncertain: A entries (the paper's 7,7 9,7 11,7 by default, or any of Table 3's 14) or
+physical coefficients of Table 5 (`uncertain_params`: each moves every A and B entry it enters,
+correlated entries). Large designs (14 entries at p = 2: 1 800 states) need the structured
+Riccati solver (`solver="structured"`, blockwise only).
+
+Past one machine: with `scheduler` (a Dask distributed address, or "local" for a LocalCluster
+on the loopback) the Monte Carlo chunks and the truth-check flights run on Dask workers. The
+draws, the chunks and the order of every sum are fixed before anything is submitted, so the
+result is the same bit for bit as on the local process pool or in one process.
+
 Variances are those of the track-frame wind components (x along the segment, z down). On a
 north-south segment (heading within 10 deg of 0 or 180, as in the paper and sitl's `passes`)
 these are the variances of w_N, w_E, w_D up to sin^2 of the heading offset (a sign flip does not
@@ -27,11 +37,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import logging
 import math
 import os
 import platform
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +70,8 @@ PAPER_TABLE4 = {  # Table 4 of the paper: Max, RMS, Avg variance (m^2/s^2), % re
     "pct": {"max": [11.9, 11.9, 0.9], "rms": [23.2, 23.2, 16.4], "avg": [24.5, 24.5, 16.2]},
 }
 METRICS = ("max", "rms", "avg")
+HIGH_ORDER_MAX_STATES = 2000  # the extra, higher-order gPC cross-check is skipped above this size
+DASK_CONNECT_TIMEOUT_S = 5.0
 SETTLE_S = 20.0  # rows scored for the mean-wind error: >= this far into their segment (sitl.score)
 
 
@@ -199,6 +213,11 @@ def mc_trajectories(
         terms.append(Tk)
     A0 = aug.A - K @ aug.C
     Bin = np.hstack([aug.B, K])
+    bterms = []  # [B_k, 0]: physical coefficients move B too (Eq. 55: B_A(xi) u)
+    for Bk in design.model.B_list:
+        Tb = np.zeros_like(Bin)
+        Tb[: Bk.shape[0], : Bk.shape[1]] = Bk
+        bterms.append(Tb)
     inputs = np.hstack([seg.du, seg.dy])
     idx = list(aug.wind_state_indices)
     out = []
@@ -211,7 +230,8 @@ def mc_trajectories(
         A = A0 + sum((x * Tk for x, Tk in zip(xi, terms)), np.zeros_like(A0))
         if np.max(np.linalg.eigvals(A).real) >= 0.0:
             continue
-        Phi, Gam = zoh(A, Bin, 1.0 / rate_hz)
+        B = Bin + sum((x * Tb for x, Tb in zip(xi, bterms)), np.zeros_like(Bin))
+        Phi, Gam = zoh(A, B, 1.0 / rate_hz)
         forcing = inputs @ Gam.T
         x = np.zeros(n_a)
         w = np.empty((inputs.shape[0], 3))
@@ -370,9 +390,10 @@ def truth_flight(
 _SHARED: dict[str, Any] = {}  # gains and design for forked workers (GainFile does not pickle)
 
 
-def _truth_job(args: tuple[int, str]) -> dict[str, Any]:
+def _truth_job(args: tuple[int, str], shared: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One (seed, condition) flight; `shared` is the payload of a Dask task (else _SHARED)."""
     s, c = args
-    sh = _SHARED
+    sh = _SHARED if shared is None else shared
     gains = dict(sh["gains"][c])
     if s in sh["extra_seeds"]:
         gains.update(sh["extra"].get(c, {}))
@@ -393,14 +414,17 @@ def truth_flights(
     extra_gains: dict[str, dict[str, GainFile]] | None = None,
     extra_seeds: Sequence[int] = (),
     skip: frozenset[tuple[int, str]] = frozenset(),
+    runner: DaskRunner | None = None,
 ) -> list[dict[str, Any]]:
-    """Every (seed, condition) flight on a process pool (results in completion order), the
-    conditions in turn. `extra_gains[condition]` are also run on the flights of `extra_seeds`
+    """Every (seed, condition) flight on a process pool, or on Dask workers with `runner`, the
+    conditions in turn. `on_result` sees each flight as it completes; the list returned is in
+    job order (conditions, then seeds), whoever ran the flights, so every summary of it is the
+    same bit for bit. `extra_gains[condition]` are also run on the flights of `extra_seeds`
     (the design sweep, on a subset)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    _SHARED.update(
+    payload = dict(
         nom_gain=nom_gain,
         K_nom=K_nom,
         gains=gains_by_condition,
@@ -409,7 +433,9 @@ def truth_flights(
         extra=extra_gains or {},
         extra_seeds=set(extra_seeds),
     )
+    _SHARED.update(payload)
     jobs = [(s, c) for c in tcfg.conditions for s in seeds if (s, c) not in skip]
+    order = {j: i for i, j in enumerate(jobs)}
     workers = workers or min(os.cpu_count() or 1, 8)
     bar = None
     if progress:
@@ -418,7 +444,16 @@ def truth_flights(
         bar = tqdm(total=len(jobs), desc="truth flights", unit="flight")
     results: list[dict[str, Any]] = []
     try:
-        if workers <= 1:
+        if runner is not None:  # the gains and the design go to every worker once
+            shared = runner.share(payload)
+            ex = runner.executor()
+            for fut in as_completed([ex.submit(_truth_job, j, shared) for j in jobs]):
+                results.append(fut.result())
+                if on_result:
+                    on_result(results[-1])
+                if bar is not None:
+                    bar.update(1)
+        elif workers <= 1:
             for j in jobs:
                 results.append(_truth_job(j))
                 if on_result:
@@ -437,6 +472,7 @@ def truth_flights(
     finally:
         if bar is not None:
             bar.close()
+    results.sort(key=lambda r: order[(r["seed"], r["condition"])])
     return results
 
 
@@ -565,6 +601,7 @@ def run_truth_check(
     *,
     workers: int | None = None,
     progress: bool = False,
+    runner: DaskRunner | None = None,
 ) -> dict[str, Any]:
     """The truth check with the given gPC gain(s) (the study's --truth-flights N)."""
     res = truth_flights(
@@ -576,6 +613,7 @@ def run_truth_check(
         tcfg,
         workers=workers,
         progress=progress,
+        runner=runner,
     )
     summary = summarize_truth(res)
     return {
@@ -597,6 +635,71 @@ TRUTH_DESCRIPTION = (
 )
 
 
+# ------------------------------------------------------------------------ Dask distributed
+@dataclass
+class DaskRunner:
+    """A Dask distributed client, and the LocalCluster it started (address "local")."""
+
+    client: Any
+    cluster: Any = None
+
+    def executor(self) -> Executor:
+        """A `concurrent.futures.Executor` on the cluster (what the Monte Carlo is given)."""
+        return self.client.get_executor()  # type: ignore[no-any-return]
+
+    def share(self, obj: Any) -> Any:
+        """Send obj to every worker once; the returned future stands for it in task arguments."""
+        return self.client.scatter([obj], broadcast=True, hash=False)[0]
+
+    @property
+    def n_workers(self) -> int:
+        return len(self.client.scheduler_info().get("workers", {}))
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def connect_scheduler(
+    address: str, workers: int | None = None, timeout_s: float = DASK_CONNECT_TIMEOUT_S
+) -> DaskRunner:
+    """Connect to a Dask scheduler at `address` ("tcp://host:8786"), or with "local" start a
+    LocalCluster: `workers` processes (default 2), one thread each, no dashboard, bound to
+    127.0.0.1. Dask is imported here only. An unreachable address is a ConfigError within
+    about timeout_s."""
+    try:
+        from dask.distributed import Client, LocalCluster
+        from distributed.comm import resolve_address
+    except ImportError:
+        raise ConfigError(
+            "--scheduler needs Dask distributed (pip install 'windgpc[dask]')"
+        ) from None
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # the connection retries log warnings; the error is one line
+    try:
+        if address == "local":
+            cluster = LocalCluster(
+                n_workers=workers or 2,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )
+            return DaskRunner(Client(cluster, set_as_default=False), cluster)
+        try:
+            resolve_address(address)  # a malformed or unknown address fails here, before any Client
+            client = Client(address, timeout=timeout_s, set_as_default=False)
+        except Exception as exc:  # ValueError (bad address), OSError (no such host, timeout), ...
+            why = " ".join(str(exc).split()) or type(exc).__name__
+            raise ConfigError(f"cannot reach the Dask scheduler at {address!r}: {why}") from None
+        return DaskRunner(client)
+    finally:
+        quiet.setLevel(level)
+
+
 # ------------------------------------------------------------------------ the study
 @dataclass(frozen=True)
 class StudyConfig:
@@ -612,6 +715,8 @@ class StudyConfig:
     wind_ned_mps: tuple[float, float, float] = (3.0, -2.0, 0.0)
     samples: int = 1000
     uncertain: tuple[tuple[int, int], ...] | None = None  # None: the paper's 7,7 9,7 11,7
+    uncertain_params: tuple[str, ...] | None = None  # Table 5 coefficients instead; ("all",): every one
+    solver: str = "dense"  # the gPC synthesis' Riccati solver: dense | structured (blockwise only)
     order: int = 2
     formulation: str = "blockwise"  # the gPC filter of Figs. 5-8 and the truth check
     formulations: tuple[str, ...] = ("blockwise", "exact", "eps")  # Table 4 under each
@@ -622,7 +727,9 @@ class StudyConfig:
     truth_flights: int = 0
     truth_duration_s: float = 45.0
     n_trajectories: int = 40
-    high_order: int | None = None  # the second gPC analysis' order (default min(order + 2, 4))
+    high_order: int | None = None  # the second gPC analysis' order (default min(order + 2, 4); 0: none)
+    high_order_max_states: int = HIGH_ORDER_MAX_STATES  # ... lowered (or skipped) to stay within this
+    scheduler: str | None = None  # Dask distributed address, or "local" (a LocalCluster); None: processes
 
     def validate(self) -> None:
         if (self.flight is None) == (self.sitl is None):
@@ -633,6 +740,18 @@ class StudyConfig:
             raise ConfigError(f"unknown formulation {self.formulation!r} ({', '.join(FORMULATION_LABELS)})")
         if not (isinstance(self.order, int) and 1 <= self.order <= 6):
             raise ConfigError(f"--order must be an integer 1..6, got {self.order!r}")
+        if self.uncertain is not None and self.uncertain_params is not None:
+            raise ConfigError("give at most one of --uncertain and --uncertain-params")
+        if self.uncertain_params is not None and not self.uncertain_params:
+            raise ConfigError("no uncertain coefficients given")
+        from offline_synth.synth import SOLVERS
+
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"unknown solver {self.solver!r} ({', '.join(SOLVERS)})")
+        if self.solver == "structured" and self.formulation != "blockwise":
+            raise ConfigError("--solver structured needs --formulation blockwise")
+        if self.scheduler is not None and not self.scheduler.strip():
+            raise ConfigError("--scheduler needs an address (tcp://HOST:PORT) or 'local'")
         if self.sitl is not None:
             from sitl.scenario import SCENARIOS
 
@@ -667,12 +786,28 @@ def synth_config(cfg: StudyConfig, formulation: str, nominal: bool = False) -> A
     from offline_synth.uncertainty import PAPER_ENTRIES
 
     entries = cfg.uncertain if cfg.uncertain is not None else PAPER_ENTRIES
+    if nominal:
+        kind = "none"
+    else:
+        kind = "params" if cfg.uncertain_params is not None else "entries"
     return SynthConfig(
-        uncertain_kind="none" if nominal else "entries",
+        uncertain_kind=kind,
         entries=tuple(entries),
+        params=tuple(cfg.uncertain_params or ()) if kind == "params" else (),
         order=cfg.order,
         formulation=formulation,
+        solver="dense" if nominal else cfg.solver,
     )
+
+
+def high_order_for(cfg: StudyConfig, n_xi: int, n_a: int) -> int:
+    """The order of the second gPC analysis: the requested one (default min(order + 2, 4)),
+    lowered until its Galerkin system has <= high_order_max_states states (C(n_xi + p, p) n_a);
+    0 (none) when that leaves no order above cfg.order (14 entries at p = 2: p = 3 is 10 200)."""
+    p = cfg.high_order if cfg.high_order is not None else min(cfg.order + 2, 4)
+    while p > cfg.order and math.comb(n_xi + p, p) * n_a > cfg.high_order_max_states:
+        p -= 1
+    return p if p > cfg.order or (cfg.high_order is not None and p == cfg.high_order) else 0
 
 
 def _from_gain_file(af: Any, lin: Any, path: str) -> Any:
@@ -759,6 +894,15 @@ def _read_records(path: str) -> list[Any]:
 def run_study(cfg: StudyConfig) -> dict[str, Any]:
     """Run the whole study and write DIR/report.md, DIR/report.json and the figures."""
     cfg.validate()
+    runner = connect_scheduler(cfg.scheduler, cfg.workers) if cfg.scheduler is not None else None
+    try:
+        return _run_study(cfg, runner)
+    finally:
+        if runner is not None:
+            runner.close()
+
+
+def _run_study(cfg: StudyConfig, runner: DaskRunner | None) -> dict[str, Any]:
     out = Path(cfg.out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -775,6 +919,11 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
     t_all = time.perf_counter()
     af = load_airframe(None)
     lin = linearize(af)
+    if cfg.uncertain_params is not None:
+        from offline_synth.uncertainty import all_uncertain_params
+
+        if cfg.uncertain_params == ("all",):
+            cfg = dataclasses.replace(cfg, uncertain_params=tuple(all_uncertain_params(lin)))
     # 1. syntheses
     if cfg.gain_nominal:
         nom = tm.run("synthesis_nominal", lambda: _from_gain_file(af, lin, cfg.gain_nominal or ""))
@@ -783,7 +932,9 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
             "synthesis_nominal", lambda: synthesize_gain(af, synth_config(cfg, "blockwise", True), lin)
         )
     gpcs: dict[str, Any] = {}
-    for form in dict.fromkeys((cfg.formulation, *cfg.formulations)):
+    # the structured solver is blockwise only: Table 4 under exact / eps needs the dense route
+    forms = (cfg.formulation,) if cfg.solver == "structured" else (cfg.formulation, *cfg.formulations)
+    for form in dict.fromkeys(forms):
         if cfg.gain_gpc and form == cfg.formulation:
             gpcs[form] = tm.run("synthesis_gpc", lambda: _from_gain_file(af, lin, cfg.gain_gpc or ""))
         else:
@@ -818,15 +969,22 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
     mc = tm.run(
         "monte_carlo",
         lambda: monte_carlo_analysis(
-            design, K_nom, seg.du, seg.dy, rate, cfg.samples, rng, workers=cfg.workers, progress=cfg.progress
+            design, K_nom, seg.du, seg.dy, rate, cfg.samples, rng, workers=cfg.workers,
+            progress=cfg.progress, executor=None if runner is None else runner.executor(),
         ),
-    )
+    )  # fmt: skip
     ga = tm.run("gpc_analysis", lambda: galerkin_analysis(design, K_nom, seg.du, seg.dy, rate))
     # a higher order as well: with Gaussian xi the metrics are tail-dominated and the Hermite
     # expansion converges slowly (offline_synth.analysis), so p = 2 alone can sit 20 % off
-    p_hi = cfg.high_order if cfg.high_order is not None else min(cfg.order + 2, 4)
-    ga_hi = tm.run(
-        f"gpc_analysis_p{p_hi}", lambda: galerkin_analysis(design, K_nom, seg.du, seg.dy, rate, order=p_hi)
+    n_a = int(design.aug.A.shape[0])
+    p_hi = high_order_for(cfg, design.model.n_xi, n_a)
+    ga_hi = (
+        tm.run(
+            f"gpc_analysis_p{p_hi}",
+            lambda: galerkin_analysis(design, K_nom, seg.du, seg.dy, rate, order=p_hi),
+        )
+        if p_hi
+        else None
     )
     traj = mc_trajectories(design, K_nom, seg, rate, cfg.n_trajectories, np.random.default_rng([cfg.seed, 3]))
     mc_mean_ned = mc.mean_mps @ seg.R_ned_from_track.T
@@ -836,7 +994,8 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
     runs = {
         f: tm.run(f"gpc_run_{f}", functools.partial(run_on_segment, o.gain, seg)) for f, o in gpcs.items()
     }
-    m_mc, m_ga, m_hi = var_metrics(mc.var_m2ps2), var_metrics(ga.var_m2ps2), var_metrics(ga_hi.var_m2ps2)
+    m_mc, m_ga = var_metrics(mc.var_m2ps2), var_metrics(ga.var_m2ps2)
+    m_hi = var_metrics(ga_hi.var_m2ps2) if ga_hi is not None else None
     stderr_fn = getattr(mc, "metrics_stderr", None)
     mc_stderr = stderr_fn() if callable(stderr_fn) else None
     table4: dict[str, Any] = {}
@@ -884,6 +1043,12 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
         "flight": flight_meta,
         "uncertain": list(design.model.labels),
+        "uncertain_kind": design.model.kind,
+        "executor": (
+            "serial" if runner is None and cfg.workers == 1 else
+            "process pool" if runner is None else
+            f"dask {cfg.scheduler} ({runner.n_workers} workers)"
+        ),
         "segment": {
             "index": seg.index,
             "start_boot_s": float(seg.boot_s[0]),
@@ -913,9 +1078,12 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
             "gpc_analysis": m_ga,
             "rel_diff_pct": rel_diff_pct(m_mc, m_ga),
             "monte_carlo_stderr": mc_stderr,
-            "high_order": p_hi,
+            "order": cfg.order,
+            "gpc_analysis_states": math.comb(design.model.n_xi + cfg.order, cfg.order) * n_a,
+            "high_order": p_hi or None,
+            "high_order_states": math.comb(design.model.n_xi + p_hi, p_hi) * n_a if p_hi else None,
             "gpc_analysis_high_order": m_hi,
-            "rel_diff_high_order_pct": rel_diff_pct(m_mc, m_hi),
+            "rel_diff_high_order_pct": rel_diff_pct(m_mc, m_hi) if m_hi is not None else None,
             "samples": mc.n_samples,
             "unstable": mc.n_unstable,
             "unstable_fraction": mc.unstable_fraction,
@@ -959,6 +1127,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
                 TruthCheckConfig(duration_s=cfg.truth_duration_s, seed0=1000 + cfg.seed),
                 workers=cfg.workers,
                 progress=cfg.progress,
+                runner=runner,
             ),
         )
         report["truth_check"] = tc
@@ -1040,8 +1209,16 @@ def report_markdown(r: dict[str, Any]) -> str:
         "# Wind-estimate variance study: nominal vs gPC H∞ (paper Table 4, Figs. 3, 5-8)",
         "",
         f"Created {r['created_utc']} on {r['machine']}.",
-        f"Flight: {json.dumps(r['flight'])}. Uncertain A entries: {', '.join(r['uncertain'])}; "
-        f"order p = {r['config']['order']}; gPC filter of the figures: `{r['config']['formulation']}`.",
+        f"Flight: {json.dumps(r['flight'])}. "
+        + (
+            "Uncertain Table 5 coefficients (correlated A and B entries)"
+            if r.get("uncertain_kind") == "params"
+            else "Uncertain A entries"
+        )
+        + f" ({len(r['uncertain'])}): {', '.join(r['uncertain'])}; "
+        f"order p = {r['config']['order']}; gPC synthesis solver `{r['config'].get('solver', 'dense')}`; "
+        f"gPC filter of the figures: `{r['config']['formulation']}`; "
+        f"Monte Carlo on: {r.get('executor', '?')}.",
         f"Results segment (the longest valid straight, as the paper's Fig. 4 segment): #{s['index']} of "
         f"{s['segments_in_flight']}, {s['duration_s']:.1f} s ({s['steps']} steps), heading "
         f"{s['heading_deg']:.1f}°"
@@ -1061,7 +1238,7 @@ def report_markdown(r: dict[str, Any]) -> str:
         f"{_f(cc['mean_max_abs_diff_mps'])} m/s.",
         "",
         f"| Component | Metric | Monte Carlo | MC std. error | gPC analysis p = {r['config']['order']} | Δ % "
-        f"| gPC analysis p = {cc['high_order']} | Δ % |",
+        f"| gPC analysis p = {cc['high_order'] or '— (too large)'} | Δ % |",
         "|---|---|---|---|---|---|---|---|",
     ]
     se = cc.get("monte_carlo_stderr") or {}
@@ -1070,8 +1247,8 @@ def report_markdown(r: dict[str, Any]) -> str:
             out.append(
                 f"| {c} | {m} | {_f(cc['monte_carlo'][m][i])} | {_f(se[m][i]) if se else '—'} "
                 f"| {_f(cc['gpc_analysis'][m][i])} | {_f(cc['rel_diff_pct'][m][i], 2)} "
-                f"| {_f(cc['gpc_analysis_high_order'][m][i])} "
-                f"| {_f(cc['rel_diff_high_order_pct'][m][i], 2)} |"
+                f"| {_f(cc['gpc_analysis_high_order'][m][i]) if cc['gpc_analysis_high_order'] else '—'} "
+                f"| {_f(cc['rel_diff_high_order_pct'][m][i], 2) if cc['rel_diff_high_order_pct'] else '—'} |"
             )
     worst = max(
         (abs(x) for m in METRICS for x in cc["rel_diff_pct"][m] if x is not None and math.isfinite(x)),
@@ -1081,7 +1258,7 @@ def report_markdown(r: dict[str, Any]) -> str:
         (
             abs(x)
             for m in METRICS
-            for x in cc["rel_diff_high_order_pct"][m]
+            for x in (cc["rel_diff_high_order_pct"] or {}).get(m, [])
             if x is not None and math.isfinite(x)
         ),
         default=math.nan,
@@ -1090,7 +1267,9 @@ def report_markdown(r: dict[str, Any]) -> str:
     out += [
         "",
         f"Worst disagreement at p = {r['config']['order']}: {worst:.2f} % ({verdict} the 5 % target), at "
-        f"p = {cc['high_order']}: {worst_hi:.2f} % (components with no parametric variance, shown 0, "
+        + (f"p = {cc['high_order']}: {worst_hi:.2f} %" if cc["high_order"] else
+         f"no higher order (its Galerkin system would exceed {r['config']['high_order_max_states']} states)")
+        + " (components with no parametric variance, shown 0, "
         "excluded). With Gaussian ξ the metrics are dominated by draws near the stability boundary of "
         "A(ξ) − K C: the Monte Carlo's own standard error is several % and the Hermite expansion "
         "converges slowly (see offline_synth/analysis.py).",
