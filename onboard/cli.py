@@ -298,11 +298,17 @@ def _rerun_sink(target: str) -> Any:
     return RerunSink.connect(target.partition("=")[2])
 
 
-def _estimator(gain: Any, cfg: OnboardConfig) -> Any:
+def _estimator(gain: Any, cfg: OnboardConfig, expected_rate_hz: dict[str, float] | None = None) -> Any:
+    """The estimator; ``expected_rate_hz``: per stream, the rate requested on a live link."""
+    from dataclasses import replace
+
     from onboard.config import estimator_config
     from onboard.estimator import Estimator
 
-    return Estimator(gain, estimator_config(cfg.estimator))
+    ecfg = estimator_config(cfg.estimator)
+    if expected_rate_hz:
+        ecfg = replace(ecfg, expected_rate_hz={k: v for k, v in expected_rate_hz.items() if v > 0})
+    return Estimator(gain, ecfg)
 
 
 def _write_summary_json(path: str | None, summary: dict[str, Any]) -> None:
@@ -347,6 +353,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                                        sink_rows=cfg.queues.sink_rows))
     summary = asyncio.run(pipe.run_replay(records, description=f"{kind} {args.log}",
                                           handle_signals=True))
+    summary["stream_rates_hz"] = est.stream_rates()
     summary["source"] = {"decoder": dict(getattr(records, "counters", {}) or {}),
                          "msg_counts": dict(getattr(records, "msg_counts", {}) or {})}
     warn = _no_valid_warning(summary, args.log)
@@ -387,7 +394,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         from onboard.sources.live import open_link
 
         source = open_link(url, **link_kw)
-    est = _estimator(gain, cfg)
+    # What was requested is what the filter needs: a stream delivered at less than
+    # min_rate_fraction of it makes the steps invalid ("rate: ..."), see onboard/stream_health.py.
+    requested = ({"attitude": att_hz, "position": st.local_position_hz, "actuators": st.servo_output_hz}
+                 if st.request else None)  # fmt: skip
+    est = _estimator(gain, cfg, requested)
     files, net = _make_sinks(cfg, default_stdout=True)
     pipe = Pipeline(est, file_sinks=files, queued_sinks=net,
                     cfg=PipelineConfig(intake_batches=cfg.queues.intake_batches,
@@ -403,6 +414,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                                             handle_signals=True, on_open=opened))
     finally:
         pipe.close_sinks()
+    summary["stream_rates_hz"] = est.stream_rates()
     warn = None if summary["rows_written"] else "no estimate rows: nothing usable arrived on the link"
     summary["warnings"] = [w for w in [warn, *summary.get("errors", [])] if w]
     print(format_summary(summary), file=sys.stderr, flush=True)

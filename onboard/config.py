@@ -52,6 +52,11 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     max_heading_dev_deg = 20.0
     min_speed_fraction = 0.6
     settle_s = 0.5
+    min_rate_fraction = 0.5               # a stream below this fraction of its requested (live) or
+                                          # established (logs) rate makes the step invalid
+    max_link_fault_fraction = 0.1         # more duplicated/reordered samples than this: invalid
+                                          # (1 = accept a deliberately redundant, duplicating link)
+    rate_window_s = 0.5                   # shortest window of both checks (onboard/stream_health.py)
 """
 
 from __future__ import annotations
@@ -131,6 +136,9 @@ class EstimatorSettings:
     max_heading_dev_deg: float | None = None
     min_speed_fraction: float | None = None
     settle_s: float | None = None
+    min_rate_fraction: float | None = None
+    max_link_fault_fraction: float | None = None
+    rate_window_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -332,6 +340,7 @@ def estimator_config(s: EstimatorSettings) -> Any:
     lazily, so that loading a config stays cheap)."""
     from onboard.estimator import EstimatorConfig
     from onboard.frames import EnvelopeConfig
+    from onboard.stream_health import HealthConfig
 
     env_keys = {
         "max_bank_deg": ("max_bank_rad", math.radians),
@@ -341,7 +350,9 @@ def estimator_config(s: EstimatorSettings) -> Any:
         "min_speed_fraction": ("min_speed_fraction", float),
         "settle_s": ("settle_s", float),
     }
+    health_keys = ("min_rate_fraction", "max_link_fault_fraction", "rate_window_s")
     env_kw: dict[str, float] = {}
+    health_kw: dict[str, float] = {}
     est_kw: dict[str, Any] = {}
     for f in fields(EstimatorSettings):
         v = getattr(s, f.name)
@@ -350,9 +361,11 @@ def estimator_config(s: EstimatorSettings) -> Any:
         if f.name in env_keys:
             name, conv = env_keys[f.name]
             env_kw[name] = conv(v)
+        elif f.name in health_keys:
+            health_kw[f.name] = float(v)
         else:
             est_kw[f.name] = float(v)
-    return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), **est_kw)
+    return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), health=HealthConfig(**health_kw), **est_kw)
 
 
 def as_dict(cfg: OnboardConfig) -> dict[str, Any]:

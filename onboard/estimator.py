@@ -11,6 +11,9 @@ Alignment (issue #5 item 2):
   t_k = k / rate; a step is taken once any stream's time has reached t_k, using the newest
   sample of each stream; a stream whose newest sample is older than `stale_periods` of its
   own nominal period makes the step invalid (the filter does not step on stale data);
+- a stream delivering under half its expected rate (requested on a live link, else its own
+  established rate) or with more than 10 % duplicated/reordered samples in its window makes
+  the step invalid ("rate: ...", "link: ..."; `onboard.stream_health`);
 - a gap longer than `max_gap_s` in every stream skips the missing steps (counted) instead of
   writing thousands of invalid rows;
 - an EKF reset (a position sample more than `position_jump_m` from where the previous one's
@@ -50,6 +53,7 @@ from onboard.records import (
     VfrHud,
 )
 from onboard.sinks.base import EstimateRow
+from onboard.stream_health import HealthConfig, StreamHealth
 
 MAV_TYPE_FIXED_WING = 1
 #: MAV_TYPEs whose airframe has fixed wings (fixed wing, VTOL variants).
@@ -79,6 +83,10 @@ class EstimatorConfig:
     # Autopilot reboot: wind states are carried across an outage (receive clock) up to this
     # long (the air mass does not change in seconds); longer or unknown: the filter restarts.
     carry_wind_max_s: float = 30.0
+    # Delivered rate and link faults per stream (onboard.stream_health); expected rates per
+    # stream ("attitude", "position", "actuators"): on a live link the rates requested.
+    health: HealthConfig = field(default_factory=HealthConfig)
+    expected_rate_hz: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -150,6 +158,10 @@ class Estimator:
             k: max(self.cfg.min_stale_s, self.cfg.stale_periods * p)
             for k, p in self.cfg.nominal_period_s.items()
         }
+        self._health = {
+            k: StreamHealth(self.cfg.health, self.cfg.expected_rate_hz.get(k))
+            for k in ("attitude", "position", "actuators")
+        }
 
     # ------------------------------------------------------------------ input records
     def feed(self, item: Received) -> list[EstimateRow]:
@@ -190,9 +202,11 @@ class Estimator:
                 self._reboot(item.recv_time_s)
             elif t == stream.last_t:
                 self.counters.duplicates += 1
+                self._note_dropped(key, stream.last_t)
                 return []
             else:
                 self.counters.reordered += 1
+                self._note_dropped(key, stream.last_t)
                 return []
         if self.t_origin_s is None:
             self.t_origin_s = t
@@ -205,15 +219,27 @@ class Estimator:
             self._resume_run_s = None
             rows.extend(self._outage_rows(t))
         rows.extend(self._flush_to(t))
-        if stream.last_t is not None:
-            dt = t - stream.last_t
+        dt = None if stream.last_t is None else t - stream.last_t
+        if dt is not None:
             stream.dt_ema = dt if stream.dt_ema is None else 0.95 * stream.dt_ema + 0.05 * dt
+        health = self._health.get(key)
+        if health is not None:
+            health.accepted(t, dt)
         if stream.last_t is not None and t - stream.last_t <= self.cfg.jump_check_max_dt_s:
             self._check_jump(stream.sample, rec, t - stream.last_t)
         stream.last_t = t
         stream.sample = rec
         self._last_recv_s = item.recv_time_s
         return rows
+
+    def _note_dropped(self, key: str, t_newest: float) -> None:
+        health = self._health.get(key)
+        if health is not None:
+            health.dropped_at(t_newest)
+
+    def stream_rates(self) -> dict[str, dict[str, float | None]]:
+        """Expected (requested) and established rate of each stream the filter steps on (Hz)."""
+        return {k: h.as_dict() for k, h in self._health.items()}
 
     def _note_ekf_reset(self, reason: str) -> None:
         self.counters.ekf_resets += 1
@@ -311,6 +337,8 @@ class Estimator:
                             outage)  # fmt: skip
         for s in self._streams.values():
             s.last_t, s.sample = None, None
+        for h in self._health.values():
+            h.restart()
         if outage is None or outage > self.cfg.carry_wind_max_s:
             self.filter.reset()
             self._segment = None
@@ -380,6 +408,11 @@ class Estimator:
 
     def _step(self, t: float) -> EstimateRow:
         self.counters.steps += 1
+        # Every stream's health is judged at every step (its hysteresis needs each verdict).
+        unhealthy = None
+        for key, health in self._health.items():
+            why = health.problem(key, t)
+            unhealthy = unhealthy or why
         if self._vehicle_ok is False:
             return self._invalid(t, "vehicle is not in fixed-wing flight")
         if self._ekf_reset is not None:
@@ -392,6 +425,8 @@ class Estimator:
             assert s.last_t is not None
             if t - s.last_t > self._stale_limit(key, s):
                 return self._invalid(t, f"stale: {key} ({t - s.last_t:.2f} s old)")
+        if unhealthy is not None:
+            return self._invalid(t, unhealthy)
         att = self._streams["attitude"].sample
         pos = self._streams["position"].sample
         act = self._streams["actuators"].sample

@@ -12,12 +12,16 @@ fault:
   1 s of good data, and the wind estimate continues where it was (carried wind states: the
   first valid wind after the fault is within 1 m/s of the last one before it; a filter
   restarted from zero would be ~3.6 m/s off, the mean wind's magnitude);
-* faults that lose nothing (duplicates, reordering, ignored rate requests): every row stays
-  valid (the data is complete; invalidating it would throw good estimates away) and the fault
-  is counted exactly (decoder counters against what the injector did, sitl/faults.py);
-* throttling: rows inside the window are valid or "stale: ..." (the estimator's stale limit
-  follows a stream's measured period, onboard/estimator.py), valid within 1 s after it, and
-  every frame the injector withheld is counted as lost by the decoder.
+* a link that duplicates or reorders (onboard/stream_health.py: more than 10 % of a stream's
+  samples in its window dropped as duplicate or late): rows inside are invalid "link: ...",
+  valid within 1 s after, wind carried, and the fault counted exactly (decoder counters
+  against what the injector did, sitl/faults.py);
+* throttling: rows inside are invalid "rate: ..." (a stream below half the rate the runtime
+  requested, judged over its window: one window, 0.5 s, to detect) or "stale: ...", valid
+  within 1 s after, wind carried, and every withheld frame counted as lost by the decoder;
+* ignored rate requests: invalid "rate: ..." for as long as a stream runs below half the rate
+  requested (here the whole flight); when the autopilot's own rates cover the request, the
+  rows stay valid (nothing is missing).
 
 Expected values come from the fault's definition in sitl/faults.py (start, duration, what is
 sent) and the estimator's documented behaviour (onboard/estimator.py module docstring).
@@ -50,6 +54,7 @@ T_FAULT = 8.0
 D_FAULT = 3.0
 PERIOD_S = 0.02  # the shipped gains' 50 Hz step
 RECOVERY_S = 1.0  # issue #7: valid estimates within 1 s of good data
+ONSET_S = 0.5  # the rate check's window at 50 Hz (onboard/stream_health.py, rate_window_s)
 CARRY_TOL_MPS = 1.0
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
@@ -163,26 +168,27 @@ def test_stream_stop_with_heartbeat(tmp_path: Path) -> None:
 
 
 def test_duplicated_packets(tmp_path: Path) -> None:
-    """Every frame twice for 3 s: nothing is lost, so every row stays valid; the decoder
-    counts each repeat as a duplicate and the estimator drops the repeated samples."""
+    """Every frame twice for 3 s: half of each stream's samples are repeats, so the rows are
+    invalid "link: ... duplicated or reordered" while it lasts; the decoder counts each repeat
+    as a duplicate; valid within 1 s after, wind carried."""
     run = fly_into_runtime(tmp_path, [f"duplicate@{T_FAULT}:{D_FAULT}"])
     check_common(run)
     dec = run.summary["source"]["decoder"]
     assert dec["duplicate"] == run.flight.faults["duplicated"] > 0
     assert run.summary["estimator"]["duplicates"] > 0
-    assert all(r["valid"] == "1" for r in window(run, 1.0, DURATION_S - 1.0))
+    check_outage(run, T_FAULT, T_FAULT + D_FAULT, "link: ")
 
 
 def test_reordered_packets(tmp_path: Path) -> None:
-    """Consecutive frames of each message swapped for 3 s: the late (older) samples are
-    dropped by the estimator, the rest stays valid (each stream still arrives at >= half rate,
-    inside its stale limit)."""
+    """Consecutive frames of each message swapped for 3 s: the late (older) half of the
+    samples are dropped, the rows are invalid "link: ..." while it lasts; valid within 1 s
+    after, wind carried."""
     run = fly_into_runtime(tmp_path, [f"reorder@{T_FAULT}:{D_FAULT}"])
     check_common(run)
     assert run.flight.faults["reordered"] > 0
     assert run.summary["source"]["decoder"]["reordered"] > 0
     assert run.summary["estimator"]["reordered"] > 0
-    assert all(r["valid"] == "1" for r in window(run, 1.0, DURATION_S - 1.0))
+    check_outage(run, T_FAULT, T_FAULT + D_FAULT, "link: ")
 
 
 def test_autopilot_reboot(tmp_path: Path) -> None:
@@ -227,9 +233,34 @@ def test_ekf_yaw_reset_only(tmp_path: Path) -> None:
     check_recovery(run, T_FAULT, T_FAULT + PERIOD_S)
 
 
+def test_rate_requests_ignored_below_the_request(tmp_path: Path) -> None:
+    """The runtime asks LOCAL_POSITION_NED at 100 Hz (config file); an autopilot that ignores
+    the request keeps sending its default 30 Hz (sitl/mavlink_out.py), under half of it: every
+    row after the rate check's first window is invalid "rate: position ... requested 100.0 Hz"
+    for as long as it lasts (the whole flight). Without the fault the same request is served
+    and the rows are valid (so the invalid window is the fault's, not the request's)."""
+    (tmp_path / "ignored").mkdir()
+    (tmp_path / "served").mkdir()
+    conf = tmp_path / "onboard.toml"
+    conf.write_text("[streams]\nlocal_position_hz = 100.0\n")
+    ignored = fly_into_runtime(tmp_path / "ignored", ["rates-ignored"], extra=("--config", str(conf)))
+    check_common(ignored)
+    assert ignored.summary["source"]["requests"]["LOCAL_POSITION_NED"]["rate_hz"] == 100.0
+    assert abs(ignored.summary["source"]["msg_counts"]["LOCAL_POSITION_NED"] - 30.0 * DURATION_S) <= 5
+    inside = window(ignored, 2.0, DURATION_S - 1.0)
+    assert inside and all(r["valid"] == "0" and r["reason"].startswith("rate: position")
+                          and "requested 100.0 Hz" in r["reason"] for r in inside), \
+        {r["reason"] for r in inside}
+    served = fly_into_runtime(tmp_path / "served", [], extra=("--config", str(conf)))
+    check_common(served)
+    assert any(r["valid"] == "1" for r in window(served, 2.0, DURATION_S - 1.0))
+    assert not any(r["reason"].startswith("rate:") for r in window(served, 2.0, DURATION_S - 1.0))
+
+
 def test_rate_requests_ignored(tmp_path: Path) -> None:
     """SET_MESSAGE_INTERVAL acknowledged but without effect: ATTITUDE stays at sitl's default
-    100 Hz instead of the 50 Hz asked; the runtime steps at its own 50 Hz and stays valid."""
+    100 Hz instead of the 50 Hz asked (more than asked: nothing is missing); the runtime steps
+    at its own 50 Hz and stays valid."""
     run = fly_into_runtime(tmp_path, ["rates-ignored"])
     check_common(run)
     src = run.summary["source"]
@@ -241,19 +272,18 @@ def test_rate_requests_ignored(tmp_path: Path) -> None:
 
 
 def test_throttled_streams(tmp_path: Path) -> None:
-    """Every stream but HEARTBEAT decimated by 5 for 3 s (ATTITUDE 20 Hz, SERVO_OUTPUT_RAW
-    2 Hz): rows inside are valid or 'stale: ...'; valid within 1 s after; the decoder counts
-    every withheld frame as lost. Not asserted: that the wind is unchanged across the window:
-    the estimator keeps stepping on the slower streams (by design: it serves real logs whose
-    streams run at 2.5-4 Hz, onboard/estimator.py stale limits), and the estimate drifts
-    (1.3 m/s over the 3 s in this flight; RELIABILITY.md)."""
+    """Every stream but HEARTBEAT decimated by 5 for 3 s (ATTITUDE 10 Hz of the 50 Hz asked,
+    SERVO_OUTPUT_RAW 2 Hz of 10): from one rate window after the start (ONSET_S) to the end
+    the rows are invalid "rate: ..." or "stale: ..."; valid within 1 s after, wind carried (the
+    filter did not step on the thinned data); every withheld frame counted as lost."""
     run = fly_into_runtime(tmp_path, [f"throttle@{T_FAULT}:{D_FAULT}:5"])
     check_common(run)
-    inside = window(run, T_FAULT, T_FAULT + D_FAULT)
-    assert any(r["valid"] == "0" for r in inside)  # the slower rate shows as stale first
-    assert all(r["valid"] == "1" or r["reason"].startswith("stale:") for r in inside)
+    inside = window(run, T_FAULT + ONSET_S, T_FAULT + D_FAULT - PERIOD_S / 2)
+    assert inside and all(r["valid"] == "0" and r["reason"].startswith(("rate:", "stale:"))
+                          for r in inside), {r["reason"] for r in inside}
+    assert any(r["reason"].startswith("rate: attitude") for r in inside)
     assert run.summary["source"]["decoder"]["lost"] == run.flight.faults["throttled"] > 0
-    check_recovery(run, T_FAULT, T_FAULT + D_FAULT, carried=False)
+    check_recovery(run, T_FAULT, T_FAULT + D_FAULT)
 
 
 def test_garbage_burst(tmp_path: Path) -> None:

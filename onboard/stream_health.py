@@ -1,0 +1,119 @@
+"""Per-stream health on the autopilot's clock: the rate a stream delivers, and link faults.
+
+Issue #7 item 2. The estimator's stale limit (``onboard.estimator``) catches a stream that
+stops; it follows a stream's measured period so that logs whose telemetry runs at 2.5-4 Hz
+still give estimates. That leaves two faults it cannot see, both judged here over a sliding
+window of the autopilot's time:
+
+- **slow**: a stream delivers fewer than ``min_rate_fraction`` of the samples its *expected*
+  rate gives in the window. Expected is the rate the runtime requested on a live link
+  (SET_MESSAGE_INTERVAL: the user's declared need), else the stream's own *established* rate:
+  an EMA of its windowed rate with time constant ``baseline_tau_s``, so that a throttled or
+  decimated link (seconds) is flagged while a permanent change of the telemetry rate (a
+  minute) is adopted. The window is ``max(rate_window_s, window_periods / expected)``: a
+  2.5 Hz log stream is judged on 4 samples, a 50 Hz one on 0.5 s.
+- **link fault**: more than ``max_link_fault_fraction`` of a stream's samples in the window
+  were duplicates or arrived after a newer one (the estimator drops both: a reordered sample
+  is a lost sample, and a link that duplicates or reorders is not delivering what was sent).
+  Set it to 1 for a deliberately redundant link (two radios forwarding every packet).
+
+A stream is only judged after it has been seen for one full window. A slow stream is cleared
+when it is back above ``clear_rate_fraction`` (hysteresis: a stream whose count sits at the
+limit does not flicker between valid and invalid), about 0.75 of a window after its rate is
+restored (0.4 s at 50 Hz, 0.6 s at 10 Hz).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class HealthConfig:
+    rate_window_s: float = 0.5
+    window_periods: float = 8.0
+    min_rate_fraction: float = 0.5
+    clear_rate_fraction: float = 0.75  # hysteresis: a slow stream is cleared at this fraction
+    baseline_tau_s: float = 30.0
+    max_link_fault_fraction: float = 0.1
+
+
+class StreamHealth:
+    """The samples of one stream in the current window, its established rate and its drops."""
+
+    __slots__ = ("baseline_hz", "cfg", "dropped", "expected_hz", "slow", "t_first", "times")
+
+    def __init__(self, cfg: HealthConfig, expected_hz: float | None = None) -> None:
+        self.cfg = cfg
+        self.expected_hz = expected_hz if expected_hz and expected_hz > 0 else None
+        self.times: deque[float] = deque()  # accepted samples (autopilot clock, s)
+        self.dropped: deque[float] = deque()  # duplicates / reordered, at the stream's newest time
+        self.baseline_hz: float | None = None
+        self.t_first: float | None = None
+        self.slow = False  # flagged slow: cleared only at clear_rate_fraction (no flicker)
+
+    def restart(self) -> None:
+        """The autopilot's clock restarted (reboot): forget the window, keep the rates."""
+        self.times.clear()
+        self.dropped.clear()
+        self.t_first = None
+        self.slow = False
+
+    def window_s(self) -> float:
+        ref = self.expected_hz or self.baseline_hz
+        w = self.cfg.rate_window_s
+        return max(w, self.cfg.window_periods / ref) if ref else w
+
+    def accepted(self, t: float, dt: float | None) -> None:
+        """A sample at time t (s), dt after the previous one (None for the first)."""
+        if self.t_first is None:
+            self.t_first = t
+        self.times.append(t)
+        w = self.window_s()
+        _trim(self.times, t - w)
+        _trim(self.dropped, t - w)
+        if t - self.t_first >= w:
+            rate = len(self.times) / w
+            if self.baseline_hz is None:
+                self.baseline_hz = rate
+            elif dt is not None:
+                self.baseline_hz += min(1.0, dt / self.cfg.baseline_tau_s) * (rate - self.baseline_hz)
+
+    def dropped_at(self, t_newest: float) -> None:
+        """A duplicate or reordered sample arrived while the newest was at t_newest (s)."""
+        self.dropped.append(t_newest)
+
+    def problem(self, name: str, t: float) -> str | None:
+        """Why the stream cannot be trusted at step time t (s), or None."""
+        if self.t_first is None:
+            return None
+        w = self.window_s()
+        _trim(self.times, t - w)  # later steps are later: what is trimmed is never needed again
+        _trim(self.dropped, t - w)
+        if t - self.t_first < w:
+            return None
+        n = len(self.times)
+        n_bad = len(self.dropped)
+        if n_bad and n_bad > self.cfg.max_link_fault_fraction * (n + n_bad):
+            return f"link: {name} {100.0 * n_bad / (n + n_bad):.0f} % of samples duplicated or reordered"
+        if self.expected_hz is not None:
+            expected, what = self.expected_hz, "requested"
+        elif self.baseline_hz is not None:
+            expected, what = self.baseline_hz, "established"
+        else:
+            return None
+        rate = n / w
+        limit = self.cfg.clear_rate_fraction if self.slow else self.cfg.min_rate_fraction
+        self.slow = rate < limit * expected
+        if self.slow:
+            return f"rate: {name} {rate:.1f} Hz, {what} {expected:.1f} Hz"
+        return None
+
+    def as_dict(self) -> dict[str, float | None]:
+        return {"expected_hz": self.expected_hz, "established_hz": self.baseline_hz}
+
+
+def _trim(q: deque[float], t_min: float) -> None:
+    while q and q[0] <= t_min:
+        q.popleft()

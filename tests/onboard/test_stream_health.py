@@ -1,0 +1,98 @@
+"""onboard.stream_health: the rate and link-fault checks on synthetic sample times.
+
+Expected values are counts in closed form: a stream at f Hz has f * w samples in a window of
+w s; decimated by 5 it has a fifth of them; the established rate is an EMA with time constant
+tau, so after T s at a new rate it has moved 1 - exp(-T / tau) of the way.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from onboard.stream_health import HealthConfig, StreamHealth
+
+CFG = HealthConfig()  # window 0.5 s (8 periods at 50 Hz = 0.16 s is shorter), fraction 0.5
+
+
+def feed(h: StreamHealth, times: list[float]) -> list[tuple[float, str | None]]:
+    """Accept each sample, then judge one step just after it (as the estimator does)."""
+    out = []
+    prev = None
+    for t in times:
+        out.append((t, h.problem("attitude", t)))  # the step at t comes before the sample
+        h.accepted(t, None if prev is None else t - prev)
+        prev = t
+    return out
+
+
+def grid(t0: float, t1: float, hz: float) -> list[float]:
+    n = round((t1 - t0) * hz)
+    return [t0 + k / hz for k in range(n)]
+
+
+def test_steady_stream_is_healthy_and_establishes_its_rate() -> None:
+    h = StreamHealth(CFG)
+    verdicts = feed(h, grid(0.0, 10.0, 50.0))
+    assert all(v is None for _, v in verdicts)
+    assert h.baseline_hz == pytest.approx(50.0, rel=0.03)  # 25 samples per 0.5 s window
+
+
+def test_throttle_is_flagged_then_cleared_with_hysteresis() -> None:
+    h = StreamHealth(CFG)
+    times = grid(0.0, 10.0, 50.0) + grid(10.0, 13.0, 10.0) + grid(13.0, 16.0, 50.0)
+    verdicts = feed(h, times)
+    bad = [t for t, v in verdicts if v is not None]
+    assert all(v is None or v.startswith("rate: attitude") for _, v in verdicts)
+    # Onset: the 0.5 s window drops below 25/2 samples once 50(0.5 - d) + 10 d < 12.5, d > 0.31 s.
+    assert bad[0] == pytest.approx(10.31, abs=0.05)
+    # Clear at 0.75 of 50 Hz: 50 d + 10 (0.5 - d) >= 18.75, d >= 0.34 s after 13 s.
+    assert bad[-1] == pytest.approx(13.34, abs=0.05)
+    assert bad == [t for t in times if bad[0] <= t <= bad[-1]]  # one window, no flicker
+
+
+def test_requested_rate_is_the_reference_when_given() -> None:
+    h = StreamHealth(CFG, expected_hz=100.0)
+    verdicts = feed(h, grid(0.0, 3.0, 30.0))
+    bad = [v for t, v in verdicts if t >= 0.5]
+    assert bad and all(v is not None and "requested 100.0 Hz" in v for v in bad)
+    assert all(v is None for t, v in verdicts if t < 0.5)  # judged only after one full window
+
+
+def test_a_permanent_rate_change_is_adopted() -> None:
+    tau = CFG.baseline_tau_s
+    h = StreamHealth(CFG)
+    feed(h, grid(0.0, 20.0, 50.0))
+    verdicts = feed(h, grid(20.0, 20.0 + 4 * tau, 10.0))
+    assert verdicts[-1][1] is None  # the established rate has followed the new one
+    assert h.baseline_hz == pytest.approx(10.0 + 40.0 * math.exp(-4.0), abs=1.0)
+
+
+def test_duplicates_and_reorders_are_a_link_fault() -> None:
+    h = StreamHealth(CFG)
+    feed(h, grid(0.0, 5.0, 50.0))
+    for t in grid(5.0, 6.0, 50.0):  # every sample arrives twice
+        h.accepted(t, 0.02)
+        h.dropped_at(t)
+    why = h.problem("attitude", 6.0)
+    assert why is not None and why.startswith("link: attitude 50 %")
+    feed(h, grid(6.0, 6.52, 50.0))  # one window of clean samples clears it
+    assert h.problem("attitude", 6.52) is None
+
+
+def test_redundant_link_setting_accepts_duplicates() -> None:
+    h = StreamHealth(HealthConfig(max_link_fault_fraction=1.0))
+    feed(h, grid(0.0, 2.0, 50.0))
+    for t in grid(2.0, 3.0, 50.0):
+        h.accepted(t, 0.02)
+        h.dropped_at(t)
+    assert h.problem("attitude", 3.0) is None
+
+
+def test_restart_forgets_the_window_keeps_the_rate() -> None:
+    h = StreamHealth(CFG)
+    feed(h, grid(0.0, 5.0, 50.0))
+    h.restart()
+    assert h.problem("attitude", 0.1) is None  # new clock: not judged before a full window
+    assert h.baseline_hz == pytest.approx(50.0, rel=0.03)
