@@ -64,12 +64,11 @@ class WindFilter:
         self._zmap = np.ascontiguousarray(gain.Z_map)
         self._norms_hi = np.ascontiguousarray(gain.norms[1:, None])  # ⟨φ_j²⟩, j ≥ 1
         self._rigid_idx = block_rigid_body_indices(gain.meta, n_p)
-        self._xv = np.zeros(n + n_u + n_y)  # [x; Δu; Δy]
-        self._x = self._xv[:n]  # view: the state
-        self._du = self._xv[n : n + n_u]
-        self._dy = self._xv[n + n_u :]
-        self._uy = self._xv[n:]
-        self._x_next = np.zeros(n)
+        # Two [x; Δu; Δy] buffers: a step writes x⁺ into the other one's x (no copy back).
+        self._bufs = (np.zeros(n + n_u + n_y), np.zeros(n + n_u + n_y))
+        self._views = [(xv, xv[:n], xv[n : n + n_u], xv[n + n_u :], xv[n:], self._bufs[1 - k][:n])
+                       for k, xv in enumerate(self._bufs)]  # [x; Δu; Δy], x, Δu, Δy, [Δu; Δy], x⁺
+        self._use(0)
         self._z = np.zeros(N_WIND * n_p)
         self._z0 = self._z[:N_WIND]  # view: Z_0
         self._zh = self._z[N_WIND:].reshape(max(n_p - 1, 0), N_WIND)  # view: rows Z_jᵀ, j ≥ 1
@@ -79,6 +78,11 @@ class WindFilter:
         self.n_steps = 0
 
     # -- state -----------------------------------------------------------------------------
+    def _use(self, k: int) -> None:
+        """Make buffer k the current [x; Δu; Δy], the other one's x the target of x⁺."""
+        self._cur = k
+        self._xv, self._x, self._du, self._dy, self._uy, self._x_next = self._views[k]
+
     @property
     def state(self) -> NDArray[np.float64]:
         """A copy of the current state x."""
@@ -113,13 +117,13 @@ class WindFilter:
                 f"step needs du ({self._n_u},) and dy ({self._n_y},), "
                 f"got {du_a.shape} and {dy_a.shape}"
             )
-        uy = self._uy
         self._du[:] = du_a
         self._dy[:] = dy_a
-        if not math.isfinite(uy.sum()):  # NaN/inf anywhere in du or dy
+        # NaN/inf anywhere in du or dy (sum of the entries as Python floats: not finite then)
+        if not math.isfinite(sum(self._uy.tolist())):
             raise ValueError("filter input has non-finite entries (du or dy)")
         np.matmul(self._m, self._xv, out=self._x_next)  # Φ x + Γ_u Δu + Γ_y Δy, Eq. (42)
-        self._x[:] = self._x_next
+        self._use(1 - self._cur)  # x⁺ is the state now
         self.n_steps += 1
         return self.estimate()
 
@@ -132,9 +136,14 @@ class WindFilter:
         else:
             np.multiply(self._zh, self._norms_hi, out=self._zw)  # ⟨φ_j²⟩ Z_jᵀ (_zh: rows Z_jᵀ, j ≥ 1)
             cov = self._zhT @ self._zw  # Σ_{j≥1} ⟨φ_j²⟩ Z_j Z_jᵀ, Eq. (31c)
-        mean.flags.writeable = False
-        cov.flags.writeable = False
-        return WindEstimate(mean, cov, self._parametric)
+        mean.setflags(write=False)
+        cov.setflags(write=False)
+        est = _new(WindEstimate)  # WindEstimate(mean, cov, parametric) without its __init__
+        est.__dict__.update(wind_track_mps=mean, cov_track_m2ps2=cov, parametric=self._parametric)
+        return est
+
+
+_new = object.__new__
 
 
 def simulate(

@@ -64,6 +64,7 @@ from onboard.records import (
     PositionNed,
     Received,
     Record,
+    ReplayBatch,
     SystemTime,
     VehicleStatus,
     VfrHud,
@@ -84,6 +85,16 @@ _MESSAGE_NAME: dict[type, str] = {
     SystemTime: "SYSTEM_TIME",
     VehicleStatus: "vehicle_status",
 }
+
+
+#: MAVLink messages whose records :meth:`Estimator.feed` only counts (``counters.records``):
+#: they feed no stream and no state. (ATTITUDE_QUATERNION: the estimator reads only its reset
+#: counter, which MAVLink does not carry.) A tlog replay has the reader check and count them
+#: without building them (:meth:`TlogReader.replay_batches`); that feeding them changes
+#: nothing else is checked in tests/onboard/test_pipeline.py.
+COUNT_ONLY_MESSAGES: frozenset[str] = frozenset(
+    {"ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "SYSTEM_TIME", "COMMAND_ACK", "WIND", "WIND_COV"}
+)
 
 
 class OutputError(OnboardError):
@@ -146,6 +157,29 @@ class RateMeter:
             self._start = t_s
         if self._now is None or t_s > self._now:
             self._now = t_s
+        lo = self._now - self.window_s
+        while d and d[0] <= lo:
+            d.popleft()
+
+    def note_many(self, kind: str, times: Sequence[float]) -> None:
+        """``note(kind, t)`` for each t of ``times`` in turn, at once: the same counts, first
+        and last times, and :meth:`rates` (at the latest time noted). Only the window's
+        deque may hold a few more old samples, which ``rates`` does not count."""
+        if not times:
+            return
+        d = self._times.get(kind)
+        if d is None:
+            d = self._times[kind] = deque()
+            self._count[kind] = 0
+            self._first[kind] = times[0]
+        d.extend(times)
+        self._count[kind] += len(times)
+        self._last[kind] = times[-1]
+        lo_t, hi_t = min(times), max(times)
+        if self._start is None or lo_t < self._start:
+            self._start = lo_t
+        if self._now is None or hi_t > self._now:
+            self._now = hi_t
         lo = self._now - self.window_s
         while d and d[0] <= lo:
             d.popleft()
@@ -348,7 +382,7 @@ class Pipeline:
         self.queued = [QueuedSink(s, maxsize=self.cfg.sink_rows, name=_sink_name(s))
                        for s in queued_sinks]
         self._status_stream = status_stream if status_stream is not None else sys.stderr
-        self._q: asyncio.Queue[list[Received] | None] | None = None
+        self._q: asyncio.Queue[list[Received] | ReplayBatch | None] | None = None
         self.rows_written = 0
         self.rows_valid = 0
         self.records_in = 0
@@ -362,7 +396,7 @@ class Pipeline:
         self.last_row: EstimateRow | None = None
 
     # -- intake ------------------------------------------------------------------------
-    def _queue(self) -> asyncio.Queue[list[Received] | None]:
+    def _queue(self) -> asyncio.Queue[list[Received] | ReplayBatch | None]:
         if self._q is None:
             self._q = asyncio.Queue(maxsize=self.cfg.intake_batches)
         return self._q
@@ -390,19 +424,36 @@ class Pipeline:
     async def _consume(self) -> None:
         q = self._queue()
         est = self.estimator
+        feed = est.feed
+        emit = self._emit
         meter = self._meter_intake
+        rates = self.rates
         while True:
             batch = await q.get()
             if batch is None:
                 return
+            if type(batch) is ReplayBatch:  # a tlog replay: rates come with the batch
+                items = batch.items
+                self.records_in += len(items) + batch.skipped
+                est.counters.records += batch.skipped  # what feed() of each would have counted
+                if meter:
+                    for kind, times in batch.rate_times.items():
+                        rates.note_many(kind, times)
+                for item in items:
+                    rows = feed(item)
+                    if rows:
+                        for row in rows:
+                            emit(row)
+                continue
+            assert isinstance(batch, list)
             self.records_in += len(batch)
             for item in batch:
                 if meter:
                     t = record_time_s(item)
                     if t is not None:
-                        self.rates.note(record_kind(item.record), t)
-                for row in est.feed(item):
-                    self._emit(row)
+                        rates.note(record_kind(item.record), t)
+                for row in feed(item):
+                    emit(row)
 
     def _emit(self, row: EstimateRow) -> None:
         for s in self.file_sinks:
@@ -466,6 +517,12 @@ class Pipeline:
                        stop: _StopRequest, consumer: asyncio.Task[None]) -> None:
         n = self.cfg.replay_batch
         batch: list[Received] = []
+        batches = getattr(records, "replay_batches", None)
+        if batches is not None:  # a tlog: batches with their rates, count-only records not built
+            for b in batches(n, COUNT_ONLY_MESSAGES):
+                if not await self._put_or_stop(b, stop, consumer):
+                    return
+            return
         if isinstance(records, AsyncIterable):
             async for item in records:
                 batch.append(item)
@@ -483,7 +540,7 @@ class Pipeline:
         if batch and not stop.event.is_set():
             await self._put_or_stop(batch, stop, consumer)
 
-    async def _put_or_stop(self, batch: list[Received], stop: _StopRequest,
+    async def _put_or_stop(self, batch: list[Received] | ReplayBatch, stop: _StopRequest,
                            consumer: asyncio.Task[None]) -> bool:
         if stop.event.is_set():
             return False

@@ -15,7 +15,9 @@ to the frozen dataclasses below. Conventions:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Any, TypeVar
 
 
 @dataclass(frozen=True, slots=True)
@@ -218,6 +220,43 @@ class Received:
     compid: int
     seq: int | None
     recv_time_s: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayBatch:
+    """A batch of a log replay for the estimator (:meth:`TlogReader.replay_batches`).
+
+    ``items``: the records to feed, in log order. ``skipped``: records of message types
+    the caller asked to have only counted (decoded and checked like the others, not built).
+    ``rate_times``: for every record of the batch, ``items`` and skipped ones, the time the
+    rate meter notes it at (``recv_time_s``, else the record's boot time; none if neither),
+    by message name, in log order within each name.
+    """
+
+    items: list[Received]
+    skipped: int = 0
+    rate_times: dict[str, list[float]] = field(default_factory=dict)
+
+
+_T = TypeVar("_T")
+
+
+def positional_maker(cls: type[_T]) -> Callable[..., _T]:
+    """A constructor of the frozen slots dataclass ``cls`` taking every field positionally,
+    in declaration order, with no defaults: the same instance as ``cls(*values)``, built by
+    writing the slots directly (the generated ``__init__`` goes through ``object.__setattr__``
+    once per field, about twice as slow; the hot path of a replay builds ~200 records/s of log)."""
+    names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    ns: dict[str, Any] = {"_new": object.__new__, "_cls": cls}
+    body = []
+    for i, name in enumerate(names):
+        ns[f"_set{i}"] = cls.__dict__[name].__set__  # the slot's member descriptor
+        body.append(f"    _set{i}(o, {name})\n")
+    src = f"def make({', '.join(names)}):\n    o = _new(_cls)\n{''.join(body)}    return o\n"
+    exec(src, ns)  # generated from the dataclass's own field names
+    make: Callable[..., _T] = ns["make"]
+    make.__doc__ = f"{cls.__name__}({', '.join(names)}), positional"
+    return make
 
 
 def euler_from_quaternion_wxyz(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:

@@ -77,6 +77,7 @@ from onboard.records import (
     Record,
     SystemTime,
     VfrHud,
+    positional_maker,
 )
 
 COUNTER_KEYS: tuple[str, ...] = (
@@ -426,6 +427,186 @@ def frame_crc_ok(frame: bytearray | bytes) -> bool | None:
     return c == (rev[crc_end] << 8) | rev[crc_end + 1]
 
 
+# -- fast path ---------------------------------------------------------------------------
+# The messages of a replay's hot loop, converted straight from the unpacked payload tuple:
+# the same checks and values as the converters above (``_finite(v, limit=L)`` is
+# ``-L <= v <= L``: False for NaN and ±inf), without the named tuple of fields and with the
+# records built by writing their slots (records.positional_maker). Each ``_fast_*`` takes
+# the fields it needs, in the order of ``_FAST_FIELDS``; a ``_check_*`` runs a converter's
+# checks only and returns the record's boot time (µs), for records that are only counted.
+# Equality with the converters above: tests/onboard/test_decode_fast.py.
+
+_make_attitude = positional_maker(Attitude)
+_make_attitude_q = positional_maker(AttitudeQuaternion)
+_make_body_rates = positional_maker(BodyRates)
+_make_position = positional_maker(PositionNed)
+_make_global = positional_maker(GlobalPosition)
+_make_actuators = positional_maker(ActuatorOutputs)
+_make_vfr_hud = positional_maker(VfrHud)
+_make_system_time = positional_maker(SystemTime)
+_make_received = positional_maker(Received)
+_Q_LIM = 1.0 + QUAT_NORM_TOL
+
+
+def _fast_attitude(v: tuple[Any, ...]) -> Attitude:
+    tb, roll, pitch, yaw, p, q, r = v
+    if not (
+        -MAX_ANGLE_RAD <= roll <= MAX_ANGLE_RAD and -MAX_ANGLE_RAD <= yaw <= MAX_ANGLE_RAD
+        and -MAX_PITCH_RAD <= pitch <= MAX_PITCH_RAD and -MAX_RATE_RADPS <= p <= MAX_RATE_RADPS
+        and -MAX_RATE_RADPS <= q <= MAX_RATE_RADPS and -MAX_RATE_RADPS <= r <= MAX_RATE_RADPS
+    ):  # fmt: skip
+        raise _Reject("nan_field")
+    return _make_attitude(tb * 1000, roll, pitch, yaw, p, q, r)
+
+
+def _check_attitude_quaternion(v: tuple[Any, ...]) -> int:
+    tb, q1, q2, q3, q4, p, q, r = v
+    if not (-_Q_LIM <= q1 <= _Q_LIM and -_Q_LIM <= q2 <= _Q_LIM and -_Q_LIM <= q3 <= _Q_LIM
+            and -_Q_LIM <= q4 <= _Q_LIM):  # fmt: skip
+        raise _Reject("nan_field")
+    if abs(math.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4) - 1.0) > QUAT_NORM_TOL:
+        raise _Reject("nan_field")
+    if not (-MAX_RATE_RADPS <= p <= MAX_RATE_RADPS and -MAX_RATE_RADPS <= q <= MAX_RATE_RADPS
+            and -MAX_RATE_RADPS <= r <= MAX_RATE_RADPS):  # fmt: skip
+        raise _Reject("nan_field")
+    return int(tb * 1000)
+
+
+def _fast_attitude_quaternion(v: tuple[Any, ...]) -> AttitudeQuaternion:
+    t = _check_attitude_quaternion(v)
+    return _make_attitude_q(t, v[1:5], v[5], v[6], v[7], None)
+
+
+def _fast_highres_imu(v: tuple[Any, ...]) -> BodyRates:
+    tu, p, q, r, updated = v
+    if (updated & _HIGHRES_GYRO_BITS) != _HIGHRES_GYRO_BITS:
+        raise _Reject("not_updated")
+    if not (-MAX_RATE_RADPS <= p <= MAX_RATE_RADPS and -MAX_RATE_RADPS <= q <= MAX_RATE_RADPS
+            and -MAX_RATE_RADPS <= r <= MAX_RATE_RADPS):  # fmt: skip
+        raise _Reject("nan_field")
+    if tu >= _UNIX_TIME_MIN_US:
+        raise _Reject("epoch_time")
+    return _make_body_rates(tu, p, q, r, "HIGHRES_IMU")
+
+
+def _fast_local_position_ned(v: tuple[Any, ...]) -> PositionNed:
+    tb, x, y, z, vx, vy, vz = v
+    if not (
+        -MAX_POS_M <= x <= MAX_POS_M and -MAX_POS_M <= y <= MAX_POS_M and -MAX_POS_M <= z <= MAX_POS_M
+        and -MAX_SPEED_MPS <= vx <= MAX_SPEED_MPS and -MAX_SPEED_MPS <= vy <= MAX_SPEED_MPS
+        and -MAX_SPEED_MPS <= vz <= MAX_SPEED_MPS
+    ):  # fmt: skip
+        raise _Reject("nan_field")
+    return _make_position(tb * 1000, x, y, z, vx, vy, vz)
+
+
+def _check_global_position_int(v: tuple[Any, ...]) -> int:
+    lat, lon = v[1] * 1e-7, v[2] * 1e-7
+    if abs(lat) > 90.0 or abs(lon) > 180.0:
+        raise _Reject("nan_field")
+    return int(v[0] * 1000)
+
+
+def _fast_global_position_int(v: tuple[Any, ...]) -> GlobalPosition:
+    _, lat, lon, alt, rel, vx, vy, vz, hdg = v
+    t = _check_global_position_int(v)
+    return _make_global(t, lat * 1e-7, lon * 1e-7, alt * 1e-3, rel * 1e-3, vx * 1e-2, vy * 1e-2, vz * 1e-2,
+                        None if hdg == 65535 else hdg * 1e-2)  # fmt: skip
+
+
+def _fast_servo_output_raw(v: tuple[Any, ...]) -> ActuatorOutputs:
+    outputs = tuple(map(float, v[2:]))
+    tu = v[0]
+    if tu >= _UNIX_TIME_MIN_US:
+        raise _Reject("epoch_time")
+    return _make_actuators(tu, outputs, False, v[1], "SERVO_OUTPUT_RAW")
+
+
+def _fast_vfr_hud(v: tuple[Any, ...]) -> VfrHud:
+    airspeed, groundspeed, heading, throttle, alt, climb = v
+    if not (
+        -MAX_SPEED_MPS <= airspeed <= MAX_SPEED_MPS and -MAX_SPEED_MPS <= groundspeed <= MAX_SPEED_MPS
+        and -MAX_SPEED_MPS <= climb <= MAX_SPEED_MPS and -MAX_POS_M <= alt <= MAX_POS_M
+    ):  # fmt: skip
+        raise _Reject("nan_field")
+    return _make_vfr_hud(airspeed, groundspeed, float(heading), float(throttle), alt, climb, None)
+
+
+def _check_system_time(v: tuple[Any, ...]) -> int:
+    return int(v[1]) * 1000
+
+
+def _fast_system_time(v: tuple[Any, ...]) -> SystemTime:
+    return _make_system_time(int(v[0]), int(v[1]) * 1000)
+
+
+_SERVOS = tuple(f"servo{i}_raw" for i in range(1, 17))
+# msgid: (fields, fast converter, check-only converter or None, boot-time kind: 0 none, 1 the
+# record's time_boot_us, 2 SERVO_OUTPUT_RAW's uint32 time to unwrap)
+_FastSpec = tuple[tuple[str, ...], Callable[[Any], Record], Callable[[Any], int] | None, int]
+_FAST_FIELDS: dict[int, _FastSpec] = {
+    _mav.MAVLINK_MSG_ID_ATTITUDE: (
+        ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+        _fast_attitude, None, 1),
+    _mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: (
+        ("time_boot_ms", "q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed"),
+        _fast_attitude_quaternion, _check_attitude_quaternion, 1),
+    _mav.MAVLINK_MSG_ID_HIGHRES_IMU: (
+        ("time_usec", "xgyro", "ygyro", "zgyro", "fields_updated"), _fast_highres_imu, None, 1),
+    _mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (
+        ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz"), _fast_local_position_ned, None, 1),
+    _mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (
+        ("time_boot_ms", "lat", "lon", "alt", "relative_alt", "vx", "vy", "vz", "hdg"),
+        _fast_global_position_int, _check_global_position_int, 1),
+    _mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: (("time_usec", "port", *_SERVOS), _fast_servo_output_raw, None, 2),
+    _mav.MAVLINK_MSG_ID_VFR_HUD: (
+        ("airspeed", "groundspeed", "heading", "throttle", "alt", "climb"), _fast_vfr_hud, None, 0),
+    _mav.MAVLINK_MSG_ID_SYSTEM_TIME: (
+        ("time_unix_usec", "time_boot_ms"), _fast_system_time, _check_system_time, 1),
+}  # fmt: skip
+
+
+class _Fast:
+    """How the fast path handles one message id: unpack, pick the fields, convert (or only
+    count it: ``convert`` None for a message this runtime does not use)."""
+
+    __slots__ = ("check", "convert", "msgid", "name", "pick", "size", "timed", "unpacker")
+
+    def __init__(self, msgid: int) -> None:
+        t = _mav.mavlink_map[msgid]
+        self.msgid = msgid
+        self.name: str = t.msgname
+        self.unpacker: Any = t.unpacker
+        self.size: int = t.unpacker.size
+        spec = _FAST_FIELDS.get(msgid)
+        self.convert: Callable[[Any], Record] | None = None
+        self.check: Callable[[Any], int] | None = None
+        self.timed = 0
+        self.pick: Callable[[tuple[Any, ...]], tuple[Any, ...]] = tuple
+        if spec is not None:
+            names, self.convert, self.check, self.timed = spec
+            if self.check is not None and self.timed != 1:
+                raise AssertionError(f"{t.msgname}: a check-only converter returns a boot time")
+            lengths, orders = list(t.lengths), list(t.orders)
+            if "s" in t.unpacker.format:
+                raise AssertionError(f"{t.msgname}: string fields are not handled by the fast path")
+            index = []  # position in the unpacked (wire order) tuple of each field
+            for name in names:
+                w = orders[t.fieldnames.index(name)]
+                if lengths[w] != 1:
+                    raise AssertionError(f"{t.msgname}.{name}: arrays are not handled by the fast path")
+                index.append(sum(lengths[:w]))
+            self.pick = operator.itemgetter(*index)
+
+
+# Message ids the fast path takes: those above, and the dialect's messages this runtime does
+# not use (verified, counted, not decoded). HEARTBEAT, WIND, WIND_COV and COMMAND_ACK take
+# the general path (_decode_verified).
+_FAST: dict[int, _Fast] = {
+    i: _Fast(i) for i in _mav.mavlink_map if i in _FAST_FIELDS or i not in _CONVERTERS
+}
+
+
 class Decoder:
     """Incremental MAVLink decoder. Feed it bytes; it returns typed records.
 
@@ -451,6 +632,12 @@ class Decoder:
         self._msg_counts: dict[str, int] = {}
         self._seq: dict[tuple[int, int], _SeqTracker] = {}
         self._last_boot_us: dict[tuple[int, int], int] = {}
+        # Replay mode (TlogReader.replay_batches): records of these message ids are checked and
+        # counted (skipped_records) but not returned; when rate_times is a dict, every record's
+        # rate-meter time (receive time, else boot time) is appended to it by message name.
+        self.count_only: frozenset[int] = frozenset()
+        self.rate_times: dict[str, list[float]] | None = None
+        self.skipped_records = 0
 
     @property
     def counters(self) -> dict[str, int]:
@@ -485,6 +672,95 @@ class Decoder:
         CRC (``crc_ok``: :func:`frame_crc_ok` returned True): no buffering, no search for the
         start marker, no second CRC computation."""
         if self._buf or not crc_ok:
+            return self.feed(frame, recv_time_s)
+        out: list[Received] = []
+        self.feed_frame_at(frame, 0, len(frame), recv_time_s, out)
+        return out
+
+    def feed_frame_at(
+        self, buf: bytearray, fs: int, end: int, recv_time_s: float | None, out: list[Received]
+    ) -> None:
+        """``out.extend(feed_frame(buf[fs:end], recv_time_s, True))``: the frame ``buf[fs:end]``,
+        whose CRC the caller has verified, read where it is (the tlog reader's buffer). Unsigned
+        frames of the messages in ``_FAST`` are decoded here, the others by the general path."""
+        fast = None
+        if not self._buf and self._key is None:
+            if buf[fs] == MAGIC_V2:
+                if not buf[fs + 2] & _IFLAG_SIGNED:
+                    fast = _FAST.get(buf[fs + 7] | (buf[fs + 8] << 8) | (buf[fs + 9] << 16))
+                    head, seq, sysid, compid = fs + _HEADER_V2, buf[fs + 4], buf[fs + 5], buf[fs + 6]
+            else:
+                fast = _FAST.get(buf[fs + 5])
+                head, seq, sysid, compid = fs + _HEADER_V1, buf[fs + 2], buf[fs + 3], buf[fs + 4]
+        if fast is None:
+            out.extend(self._feed_verified_frame(buf[fs:end], recv_time_s))
+            return
+        # What _feed_verified_frame does for a frame that verifies, in line: the frame's bytes
+        # are consumed; its chunk is the only one left (nothing was pending).
+        c = self._counters
+        c["bytes_in"] += end - fs
+        start = self._buf_start
+        self._buf_start = start + (end - fs)
+        chunks = self._chunks
+        chunks.clear()
+        chunks.append((start, recv_time_s))
+        c["frames_ok"] += 1
+        name = fast.name
+        counts = self._msg_counts
+        counts[name] = counts.get(name, 0) + 1
+        key = (sysid, compid)
+        tracker = self._seq.get(key)
+        if (tracker is not None and seq == (tracker.last + 1) & 0xFF and not tracker.missing
+                and not tracker.streak):  # fmt: skip
+            tracker.last = seq  # the next number, nothing pending (as _track_seq)
+        else:
+            self._track_seq(key, seq)
+        convert = fast.convert
+        if convert is None:
+            c["unsupported_type"] += 1
+            return
+        size = fast.size
+        if end - 2 - head >= size:
+            fields = fast.pick(fast.unpacker.unpack_from(buf, head))
+        else:  # a trimmed MAVLink2 payload / a MAVLink1 one without extensions: zero-padded
+            fields = fast.pick(fast.unpacker.unpack(bytes(buf[head : end - 2]).ljust(size, b"\0")))
+        skip = fast.msgid in self.count_only
+        check = fast.check
+        try:
+            if skip and check is not None:  # only counted: the checks, not the record
+                t = check(fields)
+                self._last_boot_us[key] = t
+                self.skipped_records += 1
+                times = self.rate_times
+                if times is not None:
+                    _note(times, name, recv_time_s if recv_time_s is not None else t * 1e-6)
+                return
+            record: Any = convert(fields)
+        except _Reject as r:
+            c[r.kind] += 1
+            return
+        except Exception:  # a field of an unexpected type (as _accept)
+            c["nan_field"] += 1
+            return
+        timed = fast.timed
+        if timed == 1:
+            self._last_boot_us[key] = record.time_boot_us
+        elif timed == 2:
+            record = self._unwrap_time(record, key)
+        times = self.rate_times
+        if times is not None:
+            if recv_time_s is not None:
+                _note(times, name, recv_time_s)
+            elif timed:
+                _note(times, name, record.time_boot_us * 1e-6)
+        if skip:
+            self.skipped_records += 1
+            return
+        out.append(_make_received(record, sysid, compid, seq, recv_time_s))
+
+    def _feed_verified_frame(self, frame: bytearray, recv_time_s: float | None) -> list[Received]:
+        """feed_frame for a frame whose CRC verified, nothing pending, by the general path."""
+        if self._buf:
             return self.feed(frame, recv_time_s)
         self._counters["bytes_in"] += len(frame)
         start = self._buf_start
@@ -667,7 +943,18 @@ class Decoder:
             c["nan_field"] += 1
             return
         record = self._unwrap_time(record, key=(sysid, compid))
-        out.append(Received(record, sysid, compid, seq, self._recv_time_at(offset)))
+        recv = self._recv_time_at(offset)
+        times = self.rate_times
+        if times is not None:  # the time the pipeline's rate meter notes (pipeline.record_time_s)
+            t = getattr(record, "time_boot_us", None)
+            if recv is not None:
+                _note(times, _MSG_NAMES[msgid], recv)
+            elif isinstance(t, int):
+                _note(times, _MSG_NAMES[msgid], t * 1e-6)
+        if msgid in self.count_only:
+            self.skipped_records += 1
+            return
+        out.append(Received(record, sysid, compid, seq, recv))
 
     def _unwrap_time(self, record: Record, key: tuple[int, int]) -> Record:
         """SERVO_OUTPUT_RAW.time_usec is a uint32 (wraps every 71.6 min): unwrap it to the
@@ -696,6 +983,14 @@ class Decoder:
             return
         for kind, delta in tracker.update(seq).items():
             self._counters[kind] += delta
+
+
+def _note(times: dict[str, list[float]], name: str, t: float) -> None:
+    lst = times.get(name)
+    if lst is None:
+        times[name] = [t]
+    else:
+        lst.append(t)
 
 
 class _SeqTracker:

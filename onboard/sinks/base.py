@@ -24,11 +24,19 @@ _NAN3 = (math.nan, math.nan, math.nan)
 
 
 def _ro(a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
-    out = np.array(a, dtype=np.float64, copy=True)
+    """A read-only float64 copy of ``a`` (``np.array(a, dtype=float64, copy=True)``)."""
+    if type(a) is np.ndarray and a.dtype is _F64:
+        out = a.copy("K")  # what np.array(a, copy=True) does, without its argument parsing
+    else:
+        out = np.array(a, dtype=np.float64, copy=True)
     if out.shape != shape:
         raise ValueError(f"EstimateRow.{name} must have shape {shape}, got {out.shape}")
     out.setflags(write=False)
     return out
+
+
+_F64 = np.dtype(np.float64)
+_isfinite = math.isfinite
 
 
 @dataclass(frozen=True)
@@ -58,21 +66,22 @@ class EstimateRow:
     alt_msl_m: float | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "time_s", float(self.time_s))
-        object.__setattr__(self, "valid", bool(self.valid))
-        object.__setattr__(self, "parametric", bool(self.parametric))
-        object.__setattr__(self, "wind_ned_mps", _ro(self.wind_ned_mps, (3,), "wind_ned_mps"))
-        object.__setattr__(self, "var_ned_m2ps2", _ro(self.var_ned_m2ps2, (3,), "var_ned_m2ps2"))
-        object.__setattr__(self, "cov_ned", _ro(self.cov_ned, (3, 3), "cov_ned"))
+        # Normalized in the instance dict (what object.__setattr__ does on a frozen dataclass).
+        d = self.__dict__
+        d["time_s"] = float(self.time_s)
+        d["valid"] = valid = bool(self.valid)
+        d["parametric"] = bool(self.parametric)
+        d["wind_ned_mps"] = wind = _ro(self.wind_ned_mps, (3,), "wind_ned_mps")
+        d["var_ned_m2ps2"] = _ro(self.var_ned_m2ps2, (3,), "var_ned_m2ps2")
+        d["cov_ned"] = _ro(self.cov_ned, (3, 3), "cov_ned")
         if self.position_ned_m is not None:
-            object.__setattr__(
-                self, "position_ned_m", _ro(self.position_ned_m, (3,), "position_ned_m")
-            )
-        if "\n" in self.reason or "\r" in self.reason:
+            d["position_ned_m"] = _ro(self.position_ned_m, (3,), "position_ned_m")
+        reason = self.reason
+        if "\n" in reason or "\r" in reason:
             raise ValueError("EstimateRow.reason must be one line")
-        if self.valid and not np.isfinite(self.wind_ned_mps).all():
+        if valid and not all(map(_isfinite, wind.tolist())):
             raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
-        if not self.valid and not self.reason:
+        if not valid and not reason:
             raise ValueError("an invalid EstimateRow needs a reason")
 
     @classmethod

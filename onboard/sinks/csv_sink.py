@@ -25,14 +25,16 @@ CSV_HEADER: tuple[str, ...] = (
 
 
 def csv_fields(row: EstimateRow) -> list[str]:
-    """The CSV fields of one row, as text, in header order."""
+    """The CSV fields of one row, as text, in header order (numbers: :func:`fmt_float`)."""
+    w = row.wind_ned_mps.tolist()  # Python floats: repr(float(x)) of each, as fmt_float
+    v = row.var_ned_m2ps2.tolist()
     return [
         fmt_float(row.time_s),
         "1" if row.valid else "0",
-        *(fmt_float(v) for v in row.wind_ned_mps),
-        *(fmt_float(v) for v in row.var_ned_m2ps2),
+        repr(w[0]), repr(w[1]), repr(w[2]),
+        repr(v[0]), repr(v[1]), repr(v[2]),
         row.reason,
-    ]
+    ]  # fmt: skip
 
 
 class CsvSink:

@@ -17,20 +17,31 @@ A truncated last record is counted, not fatal.
 
 from __future__ import annotations
 
+import binascii
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 
 from onboard.errors import LogError
-from onboard.mavlink.decode import MAGIC_V1, MAGIC_V2, Decoder, frame_crc_ok, frame_length
-from onboard.records import Received
+from onboard.mavlink.decode import (
+    _CRC_EXTRA_REV,
+    _MSG_NAMES,
+    _REV8,
+    MAGIC_V1,
+    MAGIC_V2,
+    Decoder,
+    frame_crc_ok,
+    frame_length,
+)
+from onboard.records import Received, ReplayBatch
 
 _TS_LEN = 8
 _MAX_TS_STEP_US = 86_400 * 1_000_000  # resync: a record within a day of the last good one
 _CHUNK = 1 << 20
 _MAGIC_RE = re.compile(b"[\xfd\xfe]")
 _MAGICS = (MAGIC_V1, MAGIC_V2)
+_ITER_BATCH = 64  # records per batch behind the record-by-record iterator
 
 TLOG_COUNTER_KEYS: tuple[str, ...] = (
     "tlog_records",
@@ -66,21 +77,49 @@ class TlogReader:
     def __iter__(self) -> Iterator[Received]:
         self._decoder = Decoder()
         self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
-        yield from self._records(self._decoder, self._tlog)
+        for batch in self._batches(self._decoder, self._tlog, _ITER_BATCH):
+            yield from batch
+
+    def replay_batches(self, batch_size: int, count_only: Collection[str] = ()) -> Iterator[ReplayBatch]:
+        """The records in batches of about ``batch_size``, for a replay that meters rates.
+
+        The records of the messages named in ``count_only`` are decoded and checked as usual
+        (and counted in ``counters``/``msg_counts``) but not built: a batch only counts them
+        (``skipped``). Each batch also carries the rate-meter time of each of its records,
+        skipped or not (:class:`~onboard.records.ReplayBatch`). Iterating the batches' items
+        gives what iterating the reader gives, less the skipped records.
+        """
+        self._decoder = decoder = Decoder()
+        self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
+        names = {n: i for i, n in _MSG_NAMES.items()}
+        decoder.count_only = frozenset(names[k] for k in count_only if k in names)
+        decoder.rate_times = {}
+        for items in self._batches(decoder, self._tlog, max(1, int(batch_size))):
+            batch = ReplayBatch(items, decoder.skipped_records, decoder.rate_times)
+            decoder.skipped_records = 0
+            decoder.rate_times = {}
+            yield batch
+        if decoder.skipped_records or decoder.rate_times:  # (none left: every batch takes them)
+            yield ReplayBatch([], decoder.skipped_records, decoder.rate_times)
 
     def _has_a_frame(self) -> bool:
         scratch = Decoder()
-        for _ in self._records(scratch, dict.fromkeys(TLOG_COUNTER_KEYS, 0), stop_early=True):
+        for _ in self._batches(scratch, dict.fromkeys(TLOG_COUNTER_KEYS, 0), 1, stop_early=True):
             return True
         return scratch.counters["frames_ok"] > 0
 
-    def _records(
-        self, decoder: Decoder, counts: dict[str, int], stop_early: bool = False
-    ) -> Iterator[Received]:
+    def _batches(
+        self, decoder: Decoder, counts: dict[str, int], batch_size: int, stop_early: bool = False
+    ) -> Iterator[list[Received]]:
+        """The records, in lists of at least ``batch_size`` (the last one may be shorter); with
+        ``stop_early``, stop at the first verified frame (its records are yielded)."""
         buf = bytearray()
         pos = 0
         skipped = 0  # bytes skipped since the last good record
         last_ts: int | None = None
+        out: list[Received] = []
+        crc_hqx = binascii.crc_hqx
+        extras = _CRC_EXTRA_REV
         try:
             f = self.path.open("rb")
         except OSError as exc:
@@ -92,34 +131,61 @@ class TlogReader:
                 eof = not chunk
                 buf += chunk
                 n = len(buf)
+                # Every byte bit-reversed, once per chunk, for the CRC of the frames read in
+                # place (as frame_crc_ok does per frame; see decode.py).
+                rev = buf.translate(_REV8)
+                revm = memoryview(rev)
                 while True:
                     # The common case inline, as _next_record finds it: a whole record at pos
-                    # whose frame's CRC verifies (or whose message id is unknown).
+                    # whose frame's CRC verifies (or whose message id is unknown), i.e. what
+                    # frame_length and frame_crc_ok say, computed in place.
                     fs = pos + _TS_LEN
-                    frame = None
                     end = 0
-                    if not skipped and fs + 3 <= n and buf[fs] in _MAGICS:
-                        flen = frame_length(buf, fs)
-                        if flen is not None and 0 < flen <= n - fs:
-                            end = fs + flen
-                            frame = buf[fs:end]
-                            crc = frame_crc_ok(frame)
-                            if crc is False:
-                                frame = None
-                    if frame is not None:
+                    crc: bool | None = False
+                    if not skipped and fs + 3 <= n:
+                        magic = buf[fs]
+                        if magic == MAGIC_V2:
+                            incompat = buf[fs + 2]
+                            if not incompat & ~1:
+                                end = fs + buf[fs + 1] + 12
+                                crc_end = end - 2
+                                if incompat & 1:
+                                    end += 13
+                                if end <= n:
+                                    extra = extras.get(buf[fs + 7] | (buf[fs + 8] << 8) | (buf[fs + 9] << 16))
+                                    crc = None if extra is None else (
+                                        crc_hqx(extra, crc_hqx(revm[fs + 1 : crc_end], 0xFFFF))
+                                        == (rev[crc_end] << 8) | rev[crc_end + 1])  # fmt: skip
+                        elif magic == MAGIC_V1:
+                            end = fs + buf[fs + 1] + 8
+                            if end <= n:
+                                crc_end = end - 2
+                                extra = extras.get(buf[fs + 5])
+                                crc = None if extra is None else (
+                                    crc_hqx(extra, crc_hqx(revm[fs + 1 : crc_end], 0xFFFF))
+                                    == (rev[crc_end] << 8) | rev[crc_end + 1])  # fmt: skip
+                    if crc is not False:
                         counts["tlog_records"] += 1
                         ts = int.from_bytes(buf[pos:fs], "big")
                         if last_ts is not None and ts < last_ts:
                             counts["tlog_time_backwards"] += 1
                         last_ts = ts
                         pos = end
-                        yield from decoder.feed_frame(frame, ts * 1e-6, crc is True)
+                        if crc:
+                            decoder.feed_frame_at(buf, fs, end, ts * 1e-6, out)
+                        else:
+                            out.extend(decoder.feed_frame(buf[fs:end], ts * 1e-6, False))
                         if stop_early and decoder.counters["frames_ok"] > 0:
+                            if out:
+                                yield out
                             return
+                        if len(out) >= batch_size:
+                            yield out
+                            out = []
                         continue
                     step = _next_record(buf, pos, last_ts, eof, skipped > 0)
                     if isinstance(step, int):
-                        yield from decoder.feed(buf[pos:step], _seconds(last_ts))
+                        out.extend(decoder.feed(buf[pos:step], _seconds(last_ts)))
                         skipped += step - pos
                         pos = step
                         break
@@ -127,7 +193,7 @@ class TlogReader:
                     if start > pos or skipped:
                         # The bytes between records go to the decoder too, which counts
                         # (or recovers) what is in them.
-                        yield from decoder.feed(buf[pos:start], _seconds(last_ts))
+                        out.extend(decoder.feed(buf[pos:start], _seconds(last_ts)))
                         skipped += start - pos
                         counts["tlog_resync"] += 1
                         counts["tlog_skipped_bytes"] += skipped
@@ -137,17 +203,25 @@ class TlogReader:
                         counts["tlog_time_backwards"] += 1
                     last_ts = ts
                     pos = start + _TS_LEN + flen
-                    yield from decoder.feed_frame(buf[start + _TS_LEN : pos], ts * 1e-6, crc_ok)
+                    out.extend(decoder.feed_frame(buf[start + _TS_LEN : pos], ts * 1e-6, crc_ok))
                     if stop_early and decoder.counters["frames_ok"] > 0:
+                        if out:
+                            yield out
                         return
+                    if len(out) >= batch_size:
+                        yield out
+                        out = []
+                del revm
                 if pos:
                     del buf[:pos]
                     pos = 0
             if buf:
                 counts["tlog_truncated_tail"] += 1
-                yield from decoder.feed(buf, _seconds(last_ts))
+                out.extend(decoder.feed(buf, _seconds(last_ts)))
             counts["tlog_skipped_bytes"] += skipped + len(buf)
-            yield from decoder.close()
+            out.extend(decoder.close())
+            if out:
+                yield out
 
 
 def read_tlog(path: str | os.PathLike[str]) -> TlogReader:
