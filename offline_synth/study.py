@@ -744,6 +744,14 @@ class StudyConfig:
             raise ConfigError("give at most one of --uncertain and --uncertain-params")
         if self.uncertain_params is not None and not self.uncertain_params:
             raise ConfigError("no uncertain coefficients given")
+        if self.uncertain_params is not None and self.uncertain_params != ("all",):
+            from offline_synth.airframe import COEFFICIENT_NAMES
+
+            bad = [n for n in self.uncertain_params if n not in COEFFICIENT_NAMES]
+            if bad:
+                raise ConfigError(
+                    f"unknown coefficient(s) {', '.join(bad)} (known: {', '.join(COEFFICIENT_NAMES)})"
+                )
         from offline_synth.synth import SOLVERS
 
         if self.solver not in SOLVERS:
@@ -1287,6 +1295,12 @@ def report_markdown(r: dict[str, Any]) -> str:
         "north).",
         "",
     ]
+    if r["config"].get("solver") == "structured":
+        out += [
+            "Only `blockwise` here: the structured Riccati solver (the route that reaches thousands of "
+            "states) is blockwise only; `exact` and `eps` need the dense route.",
+            "",
+        ]
     for f, t in r["table4"].items():
         out += [
             f"### `{f}`: {t['label']}",

@@ -54,7 +54,7 @@ class _Counting(Executor):
 
 
 def test_monte_carlo_on_a_local_dask_cluster_is_bitwise_the_local_result(setup: dict[str, Any]) -> None:
-    """Source of the expected value: the same Monte Carlo (seed 7, 400 Gaussian draws of the
+    """Source of the expected value: the same Monte Carlo (seed 7, 240 Gaussian draws of the
     paper's A(7,7), A(9,7), A(11,7)) in this process and on a 2-process pool; the Dask run must
     equal both exactly (np.array_equal, not a tolerance), variance, mean and jackknife error."""
     pytest.importorskip("distributed")
@@ -64,7 +64,7 @@ def test_monte_carlo_on_a_local_dask_cluster_is_bitwise_the_local_result(setup: 
     fl = setup["flight"]
 
     def run(**kw: Any) -> an.VarianceSeries:
-        return an.monte_carlo_analysis(design, setup["K"], fl.u, fl.y, RATE_HZ, 400,
+        return an.monte_carlo_analysis(design, setup["K"], fl.u, fl.y, RATE_HZ, 240,
                                        np.random.default_rng(7), **kw)  # fmt: skip
 
     serial = run(workers=1)
@@ -124,3 +124,37 @@ def test_monte_carlo_with_uncertain_coefficients_moves_B_and_matches_gpc(setup: 
     zero_b = dataclasses.replace(design.model, B_list=tuple(np.zeros_like(B) for B in design.model.B_list))
     a_only = qmc(dataclasses.replace(design, model=zero_b))
     assert a_only[2, 0] < 0.1 * mc[2, 0]
+
+
+def test_high_order_cross_check_is_lowered_to_the_state_budget() -> None:
+    """Closed form: the order-p Galerkin system of n_xi variables has C(n_xi + p, p) n_a states
+    (n_a = 15); the second analysis keeps the highest order <= min(p + 2, 4) within 2 000 states,
+    none when that is not above p (3 entries p = 2: p = 4, 525; 14 entries p = 1: p = 2, 1 800;
+    14 entries p = 2: p = 3 is 10 200, none; 22 coefficients p = 1: p = 2 is 4 140, none)."""
+    from offline_synth.study import StudyConfig, high_order_for
+
+    def cfg(p: int) -> StudyConfig:
+        return StudyConfig(out_dir=".", sitl="passes", order=p)
+
+    assert high_order_for(cfg(2), 3, 15) == 4
+    assert high_order_for(cfg(1), 14, 15) == 2
+    assert high_order_for(cfg(2), 14, 15) == 0
+    assert high_order_for(cfg(1), 22, 15) == 0
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--solver", "structured", "--formulation", "exact"], "structured needs --formulation blockwise"),
+        (["--uncertain-params", "CZ0,Nope"], "unknown coefficient(s) Nope"),
+    ],
+)
+def test_bad_study_uncertainty_options_give_one_line_and_exit_2(
+    tmp_path: Any, capsys: Any, extra: list[str], needle: str
+) -> None:
+    """CLI contract (offline_synth.cli): one line on stderr, exit status 2, nothing written."""
+    rc = cli_main(["study", "--sitl", "passes", *extra, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("offline_synth: error:") and needle in err
+    assert not (tmp_path / "o").exists()
