@@ -350,7 +350,12 @@ def main() -> int:
         rows.append(_row("replay, multiples of real time",
                          f"{rp['x_real_time_cpu']:.0f}× (wall {rp['x_real_time_wall']:.0f}×)",
                          "≥ 200×", rp["x_real_time_cpu"] >= 200))  # fmt: skip
-        print("\n".join(rows[-2:]), file=sys.stderr, flush=True)
+        # 200x of a 50 Hz filter is 100 µs of replay per step, everything included.
+        per_step_us = rp["replay_cpu_s"] / rp["rows"] * 1e6
+        rows.append(_row("replay CPU per filter step, all included (decode, estimator, CSV; "
+                         f"{rp['messages'] / rp['rows']:.1f} messages per step)", f"{per_step_us:.0f} µs",
+                         "≤ 100 µs (= 200×)", per_step_us <= 100))  # fmt: skip
+        print("\n".join(rows[-3:]), file=sys.stderr, flush=True)
         rss, bad = replay_footprint(tlog)
         rows.append(_row("peak RSS, `python -m onboard replay` of that tlog", f"{rss:.1f} MB",
                          "≤ 100 MB", rss <= 100))  # fmt: skip

@@ -56,6 +56,7 @@ import hashlib
 import math
 import operator
 import re
+import struct
 from collections import deque, namedtuple
 from collections.abc import Callable
 from dataclasses import replace
@@ -122,6 +123,8 @@ QUAT_NORM_TOL = 0.1
 _UNIX_TIME_MIN_US = 1_000_000_000_000_000
 _HIGHRES_GYRO_BITS = 0b111000  # HIGHRES_IMU fields_updated: xgyro, ygyro, zgyro
 _WRAP32_US = 1 << 32
+_TS_LEN = 8  # a tlog record: 8-byte receive time before the frame
+_TS = struct.Struct(">Q")  # big-endian uint64, µs since the Unix epoch
 
 
 class _Reject(Exception):
@@ -570,12 +573,13 @@ class _Fast:
     """How the fast path handles one message id: unpack, pick the fields, convert (or only
     count it: ``convert`` None for a message this runtime does not use)."""
 
-    __slots__ = ("check", "convert", "msgid", "name", "pick", "size", "timed", "unpacker")
+    __slots__ = ("check", "convert", "crc_extra_rev", "msgid", "name", "pick", "size", "timed", "unpacker")
 
     def __init__(self, msgid: int) -> None:
         t = _mav.mavlink_map[msgid]
         self.msgid = msgid
         self.name: str = t.msgname
+        self.crc_extra_rev: bytes = _CRC_EXTRA_REV[msgid]
         self.unpacker: Any = t.unpacker
         self.size: int = t.unpacker.size
         spec = _FAST_FIELDS.get(msgid)
@@ -749,14 +753,152 @@ class Decoder:
             record = self._unwrap_time(record, key)
         times = self.rate_times
         if times is not None:
-            if recv_time_s is not None:
-                _note(times, name, recv_time_s)
-            elif timed:
-                _note(times, name, record.time_boot_us * 1e-6)
+            rt = recv_time_s if recv_time_s is not None else (record.time_boot_us * 1e-6 if timed else None)
+            if rt is not None:
+                lst = times.get(name)
+                if lst is None:
+                    times[name] = [rt]
+                else:
+                    lst.append(rt)
         if skip:
             self.skipped_records += 1
             return
         out.append(_make_received(record, sysid, compid, seq, recv_time_s))
+
+    def feed_tlog(
+        self, buf: bytearray, rev: bytes | bytearray, pos: int, last_ts: int | None,
+        counts: dict[str, int], out: list[Received], limit: int,
+    ) -> tuple[int, int | None]:  # fmt: skip
+        """The tlog reader's common case, many records per call: from ``buf[pos]`` on, each
+        whole record (8-byte big-endian receive time, µs, then a frame) whose frame is
+        unsigned, of a message in ``_FAST`` and whose CRC verifies is decoded as
+        ``feed_frame_at`` decodes it, its records appended to ``out``, and counted in the
+        reader's ``counts`` (``tlog_records``, ``tlog_time_backwards``; ``last_ts`` is the
+        previous record's time). ``rev`` is ``buf`` with every byte bit-reversed (the CRC).
+        Stops at the first record that is not such a one (left for the general path), at
+        the end of ``buf``, or once ``out`` holds ``limit`` records. Returns (position of
+        the next record, its predecessor's time)."""
+        if self._buf or self._key is not None:
+            return pos, last_ts
+        n = len(buf)
+        revm = memoryview(rev)
+        crc_hqx = binascii.crc_hqx
+        unpack_ts = _TS.unpack_from
+        fasts = _FAST
+        c = self._counters
+        msg_counts = self._msg_counts
+        seqs = self._seq
+        last_boot = self._last_boot_us
+        count_only = self.count_only
+        times = self.rate_times
+        make_received = _make_received
+        buf_start = self._buf_start
+        n_bytes = n_ok = n_unsupported = n_records = n_backwards = n_skipped = 0
+        last_chunk = None
+        try:
+            while pos + _TS_LEN + 3 <= n:
+                fs = pos + _TS_LEN
+                magic = buf[fs]
+                if magic == MAGIC_V2:
+                    if buf[fs + 2]:  # signed, or incompatible flags: the general path
+                        break
+                    end = fs + buf[fs + 1] + _HEADER_V2 + 2
+                    if end > n:
+                        break
+                    fast = fasts.get(buf[fs + 7] | (buf[fs + 8] << 8) | (buf[fs + 9] << 16))
+                    head, seq, sysid, compid = fs + _HEADER_V2, buf[fs + 4], buf[fs + 5], buf[fs + 6]
+                elif magic == MAGIC_V1:
+                    end = fs + buf[fs + 1] + _HEADER_V1 + 2
+                    if end > n:
+                        break
+                    fast = fasts.get(buf[fs + 5])
+                    head, seq, sysid, compid = fs + _HEADER_V1, buf[fs + 2], buf[fs + 3], buf[fs + 4]
+                else:
+                    break
+                if fast is None:
+                    break
+                crc_end = end - 2  # CRC as frame_crc_ok computes it
+                if crc_hqx(fast.crc_extra_rev, crc_hqx(revm[fs + 1 : crc_end], 0xFFFF)) != (
+                        (rev[crc_end] << 8) | rev[crc_end + 1]):  # fmt: skip
+                    break
+                # A record whose frame verified: as the tlog reader and feed_frame_at take it.
+                ts = unpack_ts(buf, pos)[0]
+                n_records += 1
+                if last_ts is not None and ts < last_ts:
+                    n_backwards += 1
+                last_ts = ts
+                pos = end
+                recv = ts * 1e-6
+                last_chunk = (buf_start, recv)
+                buf_start += end - fs
+                n_bytes += end - fs
+                n_ok += 1
+                name = fast.name
+                msg_counts[name] = msg_counts.get(name, 0) + 1
+                key = (sysid, compid)
+                tracker = seqs.get(key)
+                if (tracker is not None and seq == (tracker.last + 1) & 0xFF and not tracker.missing
+                        and not tracker.streak):  # fmt: skip
+                    tracker.last = seq
+                else:
+                    self._track_seq(key, seq)
+                convert = fast.convert
+                if convert is None:
+                    n_unsupported += 1
+                    continue
+                size = fast.size
+                if crc_end - head >= size:
+                    fields = fast.pick(fast.unpacker.unpack_from(buf, head))
+                else:
+                    fields = fast.pick(fast.unpacker.unpack(bytes(buf[head:crc_end]).ljust(size, b"\0")))
+                skip = fast.msgid in count_only
+                try:
+                    if skip and fast.check is not None:
+                        last_boot[key] = fast.check(fields)
+                        n_skipped += 1
+                        if times is not None:
+                            lst = times.get(name)
+                            if lst is None:
+                                times[name] = [recv]
+                            else:
+                                lst.append(recv)
+                        continue
+                    record: Any = convert(fields)
+                except _Reject as r:
+                    c[r.kind] += 1
+                    continue
+                except Exception:  # a field of an unexpected type (as _accept)
+                    c["nan_field"] += 1
+                    continue
+                timed = fast.timed
+                if timed == 1:
+                    last_boot[key] = record.time_boot_us
+                elif timed == 2:
+                    record = self._unwrap_time(record, key)
+                if times is not None:
+                    lst = times.get(name)
+                    if lst is None:
+                        times[name] = [recv]
+                    else:
+                        lst.append(recv)
+                if skip:
+                    n_skipped += 1
+                    continue
+                out.append(make_received(record, sysid, compid, seq, recv))
+                if len(out) >= limit:
+                    break
+        finally:
+            c["bytes_in"] += n_bytes
+            c["frames_ok"] += n_ok
+            c["unsupported_type"] += n_unsupported
+            counts["tlog_records"] += n_records
+            counts["tlog_time_backwards"] += n_backwards
+            self.skipped_records += n_skipped
+            if last_chunk is not None:
+                self._buf_start = buf_start
+                self._chunks.clear()
+                self._chunks.append(last_chunk)
+        return pos, last_ts
 
     def _feed_verified_frame(self, frame: bytearray, recv_time_s: float | None) -> list[Received]:
         """feed_frame for a frame whose CRC verified, nothing pending, by the general path."""

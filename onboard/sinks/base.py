@@ -37,6 +37,17 @@ def _ro(a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
 
 _F64 = np.dtype(np.float64)
 _isfinite = math.isfinite
+_new = object.__new__
+
+
+def _read_only_view(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    a.setflags(write=False)
+    return a[...]  # a view of a read-only array cannot be made writeable
+
+
+#: Read-only NaN arrays for the invalid rows of EstimateRow.handed_over (shared by all of them).
+NAN3_RO = _NAN3_RO = _read_only_view(np.full(3, math.nan))
+NAN33_RO = _read_only_view(np.full((3, 3), math.nan))
 
 
 @dataclass(frozen=True)
@@ -83,6 +94,42 @@ class EstimateRow:
             raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
         if not valid and not reason:
             raise ValueError("an invalid EstimateRow needs a reason")
+
+    @classmethod
+    def handed_over(
+        cls,
+        time_s: float,
+        valid: bool,
+        wind_ned_mps: NDArray[np.float64],
+        var_ned_m2ps2: NDArray[np.float64],
+        cov_ned: NDArray[np.float64],
+        reason: str,
+        parametric: bool,
+        position_ned_m: NDArray[np.float64] | None = None,
+        time_usec: int | None = None,
+        alt_msl_m: float | None = None,
+    ) -> EstimateRow:
+        """The row ``EstimateRow(...)`` makes, for float64 arrays of the right shapes that the
+        caller hands over (it keeps no reference it writes through): they are made read-only
+        where they are instead of copied (the estimator's per-step path). Same checks."""
+        for a, shape in ((wind_ned_mps, (3,)), (var_ned_m2ps2, (3,)), (cov_ned, (3, 3)),
+                         (_NAN3_RO if position_ned_m is None else position_ned_m, (3,))):  # fmt: skip
+            if type(a) is not np.ndarray or a.dtype is not _F64 or a.shape != shape:
+                raise ValueError(f"EstimateRow.handed_over: a float64 array of shape {shape} expected")
+            a.setflags(write=False)
+        if "\n" in reason or "\r" in reason:
+            raise ValueError("EstimateRow.reason must be one line")
+        if valid and not all(map(_isfinite, wind_ned_mps.tolist())):
+            raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
+        if not valid and not reason:
+            raise ValueError("an invalid EstimateRow needs a reason")
+        row = _new(cls)
+        row.__dict__.update(
+            time_s=float(time_s), valid=bool(valid), wind_ned_mps=wind_ned_mps, var_ned_m2ps2=var_ned_m2ps2,
+            cov_ned=cov_ned, reason=reason, parametric=bool(parametric), position_ned_m=position_ned_m,
+            time_usec=time_usec, alt_msl_m=alt_msl_m,
+        )  # fmt: skip
+        return row
 
     @classmethod
     def from_cov(

@@ -20,6 +20,7 @@ from __future__ import annotations
 import binascii
 import os
 import re
+import struct
 from collections.abc import Collection, Iterator
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from onboard.mavlink.decode import (
 from onboard.records import Received, ReplayBatch
 
 _TS_LEN = 8
+_TS = struct.Struct(">Q")  # the receive time: big-endian uint64, µs since the Unix epoch
 _MAX_TS_STEP_US = 86_400 * 1_000_000  # resync: a record within a day of the last good one
 _CHUNK = 1 << 20
 _MAGIC_RE = re.compile(b"[\xfd\xfe]")
@@ -119,6 +121,7 @@ class TlogReader:
         last_ts: int | None = None
         out: list[Received] = []
         crc_hqx = binascii.crc_hqx
+        unpack_ts = _TS.unpack_from
         extras = _CRC_EXTRA_REV
         try:
             f = self.path.open("rb")
@@ -136,7 +139,13 @@ class TlogReader:
                 rev = buf.translate(_REV8)
                 revm = memoryview(rev)
                 while True:
-                    # The common case inline, as _next_record finds it: a whole record at pos
+                    if not skipped and not stop_early:  # the common case, many records at once
+                        pos, last_ts = decoder.feed_tlog(buf, rev, pos, last_ts, counts, out, batch_size)
+                        if len(out) >= batch_size:
+                            yield out
+                            out = []
+                            continue
+                    # The common case inline (one record), as _next_record finds it: a whole record at pos
                     # whose frame's CRC verifies (or whose message id is unknown), i.e. what
                     # frame_length and frame_crc_ok say, computed in place.
                     fs = pos + _TS_LEN
@@ -166,7 +175,7 @@ class TlogReader:
                                     == (rev[crc_end] << 8) | rev[crc_end + 1])  # fmt: skip
                     if crc is not False:
                         counts["tlog_records"] += 1
-                        ts = int.from_bytes(buf[pos:fs], "big")
+                        ts = unpack_ts(buf, pos)[0]  # int.from_bytes(buf[pos:fs], "big")
                         if last_ts is not None and ts < last_ts:
                             counts["tlog_time_backwards"] += 1
                         last_ts = ts

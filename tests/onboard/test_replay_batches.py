@@ -221,3 +221,31 @@ def test_batched_replay_equals_a_record_by_record_replay(tmp_path: Path, gain_na
         for fa, fb in ((a.wind_ned_mps, b.wind_ned_mps), (a.cov_ned, b.cov_ned)):
             assert fa.tobytes() == fb.tobytes()
     assert set(COUNT_ONLY_MESSAGES) & set(sum_a["rates_hz"])  # the flight has count-only messages
+
+
+def test_handed_over_row_equals_the_constructed_one() -> None:
+    """EstimateRow.handed_over = EstimateRow(...) (fields, values, read-only arrays), with the
+    same refusals (reference: the dataclass constructor and its __post_init__)."""
+    from onboard.sinks.base import NAN3_RO, NAN33_RO
+
+    rng = np.random.default_rng(15)
+    w, v, c, x = rng.standard_normal(3), rng.random(3), rng.standard_normal((3, 3)), rng.standard_normal(3)
+    ref = EstimateRow(time_s=1.5, valid=True, wind_ned_mps=w, var_ned_m2ps2=v, cov_ned=c, reason="",
+                      parametric=True, position_ned_m=x, time_usec=1500000)  # fmt: skip
+    got = EstimateRow.handed_over(1.5, True, w.copy(), v.copy(), c.copy(), "", True, x.copy(), 1500000)
+    assert repr(got) == repr(ref) and list(vars(got)) == list(vars(ref))
+    for name in ("wind_ned_mps", "var_ned_m2ps2", "cov_ned", "position_ned_m"):
+        assert not getattr(got, name).flags.writeable
+    bad = EstimateRow.handed_over(2.0, False, NAN3_RO, NAN3_RO, NAN33_RO, "stale: x", False)
+    ref_bad = EstimateRow.invalid(2.0, "stale: x")
+    assert repr(bad) == repr(ref_bad)
+    with pytest.raises(ValueError):
+        bad.wind_ned_mps.setflags(write=True)  # shared by every invalid row: stays read-only
+    with pytest.raises(ValueError):
+        EstimateRow.handed_over(1.0, True, NAN3_RO, v.copy(), c.copy(), "", True)  # valid needs a wind
+    with pytest.raises(ValueError):
+        EstimateRow.handed_over(1.0, False, w.copy(), v.copy(), c.copy(), "", True)  # invalid: a reason
+    with pytest.raises(ValueError):
+        EstimateRow.handed_over(1.0, True, w[:2].copy(), v.copy(), c.copy(), "", True)  # shape
+    with pytest.raises(ValueError):
+        EstimateRow.handed_over(1.0, True, w.copy(), v.copy(), c.copy(), "a\nb", True)  # one line
