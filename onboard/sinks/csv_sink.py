@@ -46,6 +46,9 @@ class CsvSink:
         self._stream, self._owned = open_text_destination(dest)
         self._fsync = fsync
         self._writer = csv.writer(self._stream, lineterminator="\n")
+        # A line-buffered stream (the files this sink opens) is flushed by the row's newline
+        # already; any other one, or with fsync, is flushed here after every row.
+        self._flush_each = fsync or getattr(self._stream, "line_buffering", False) is not True
         self._closed = False
         self.rows_written = 0
         self._writer.writerow(CSV_HEADER)
@@ -55,7 +58,8 @@ class CsvSink:
         if self._closed:
             raise ValueError("CsvSink is closed")
         self._writer.writerow(csv_fields(row))
-        flush_stream(self._stream, self._fsync)
+        if self._flush_each:
+            flush_stream(self._stream, self._fsync)
         self.rows_written += 1
 
     def close(self) -> None:
