@@ -52,7 +52,7 @@ from onboard.records import (
     VehicleStatus,
     VfrHud,
 )
-from onboard.sinks.base import EstimateRow
+from onboard.sinks.base import NAN3_RO, NAN33_RO, EstimateRow
 from onboard.stream_health import HealthConfig, StreamHealth
 
 MAV_TYPE_FIXED_WING = 1
@@ -60,6 +60,11 @@ MAV_TYPE_FIXED_WING = 1
 _FIXED_WING_TYPES = {1, 19, 20, 21, 22, 23, 24, 25}
 _NAN3 = np.full(3, math.nan)
 _ZERO33 = np.zeros((3, 3))
+#: Stream of each stream record type (what _stream_of says of an instance of exactly that type).
+_STREAM_OF_TYPE: dict[type, str] = {
+    Attitude: "attitude", PositionNed: "position", ActuatorOutputs: "actuators", BodyRates: "rates",
+}  # fmt: skip
+_JUMP_STREAMS = frozenset({"attitude", "position"})  # the streams _check_jump checks
 
 
 @dataclass(frozen=True)
@@ -154,6 +159,7 @@ class Estimator:
         self._last_recv_s: float | None = None  # receive time of the newest stream sample
         self._outage: tuple[float, float, float | None] | None = None  # see _reboot
         self._du = np.zeros(4)
+        self._inputs_plan: tuple[object, int, tuple[tuple[int, ...], ...], tuple[float, ...]] | None = None
         self._stale_s = {
             k: max(self.cfg.min_stale_s, self.cfg.stale_periods * p)
             for k, p in self.cfg.nominal_period_s.items()
@@ -167,28 +173,30 @@ class Estimator:
     def feed(self, item: Received) -> list[EstimateRow]:
         rec = item.record
         self.counters.records += 1
-        if isinstance(rec, Heartbeat):
-            if rec.compid == 1 or self._vehicle_ok is None:
-                self._vehicle_ok = rec.mav_type in _FIXED_WING_TYPES
-            return []
-        if isinstance(rec, VehicleStatus):
-            if rec.fixed_wing is not None:
-                self._vehicle_ok = bool(rec.fixed_wing) and not bool(rec.in_transition)
-            return []
-        if isinstance(rec, VfrHud):
-            # VFR_HUD has no time field: it is as new as the newest timed sample seen with it.
-            self._airspeed = rec.airspeed_mps if math.isfinite(rec.airspeed_mps) else None
-            self._airspeed_boot_s = (
-                self._streams["attitude"].last_t if rec.time_boot_us is None else rec.time_boot_us * 1e-6
-            )
-            return []
-        if isinstance(rec, AttitudeQuaternion):
-            self._check_quat_reset(rec)
-            return []
-        key = self._stream_of(rec)
+        key = _STREAM_OF_TYPE.get(type(rec))  # the stream records, by type (_stream_of)
         if key is None:
-            return []
-        if isinstance(rec, ActuatorOutputs) and not self._accept_actuators(rec):
+            if isinstance(rec, Heartbeat):
+                if rec.compid == 1 or self._vehicle_ok is None:
+                    self._vehicle_ok = rec.mav_type in _FIXED_WING_TYPES
+                return []
+            if isinstance(rec, VehicleStatus):
+                if rec.fixed_wing is not None:
+                    self._vehicle_ok = bool(rec.fixed_wing) and not bool(rec.in_transition)
+                return []
+            if isinstance(rec, VfrHud):
+                # VFR_HUD has no time field: it is as new as the newest timed sample seen with it.
+                self._airspeed = rec.airspeed_mps if math.isfinite(rec.airspeed_mps) else None
+                self._airspeed_boot_s = (
+                    self._streams["attitude"].last_t if rec.time_boot_us is None else rec.time_boot_us * 1e-6
+                )
+                return []
+            if isinstance(rec, AttitudeQuaternion):
+                self._check_quat_reset(rec)
+                return []
+            key = self._stream_of(rec)
+            if key is None:
+                return []
+        if key == "actuators" and not self._accept_actuators(rec):  # type: ignore[arg-type]
             return []
         t_us = getattr(rec, "time_boot_us", None)
         if not isinstance(t_us, int):
@@ -218,14 +226,18 @@ class Estimator:
             self._u_ref_t0 += old_offset - self._offset_s  # the trim mean's start, on the new clock
             self._resume_run_s = None
             rows.extend(self._outage_rows(t))
-        rows.extend(self._flush_to(t))
+        next_k = self._next_k
+        if (next_k is None or (last_k := math.floor(t / self.period_s + 1e-9)) >= next_k
+                or (last_k - next_k) * self.period_s > self.cfg.max_gap_s):  # fmt: skip
+            rows.extend(self._flush_to(t))
         dt = None if stream.last_t is None else t - stream.last_t
         if dt is not None:
             stream.dt_ema = dt if stream.dt_ema is None else 0.95 * stream.dt_ema + 0.05 * dt
         health = self._health.get(key)
         if health is not None:
             health.accepted(t, dt)
-        if stream.last_t is not None and t - stream.last_t <= self.cfg.jump_check_max_dt_s:
+        if (key in _JUMP_STREAMS and stream.last_t is not None
+                and t - stream.last_t <= self.cfg.jump_check_max_dt_s):  # fmt: skip
             self._check_jump(stream.sample, rec, t - stream.last_t)
         stream.last_t = t
         stream.sample = rec
@@ -271,13 +283,11 @@ class Estimator:
             if err > self.cfg.position_jump_m:
                 self._note_ekf_reset(f"EKF reset: position jumped {err:.1f} m")
         elif isinstance(prev, Attitude) and isinstance(rec, Attitude):
-            rates = [
-                a for a in (prev, rec) if a.pitchspeed_radps is not None and a.yawspeed_radps is not None
-            ]
-            if len(rates) < 2:
+            if (prev.pitchspeed_radps is None or prev.yawspeed_radps is None
+                    or rec.pitchspeed_radps is None or rec.yawspeed_radps is None):  # fmt: skip
                 return
             psidot = 0.0
-            for a in rates:
+            for a in (prev, rec):
                 assert a.pitchspeed_radps is not None and a.yawspeed_radps is not None
                 c = math.cos(a.pitch_rad)
                 if abs(c) < 0.1:
@@ -390,17 +400,15 @@ class Estimator:
         return min(max(self._stale_s[key], measured), self.cfg.max_stale_s)
 
     def _invalid(self, t: float, reason: str) -> EstimateRow:
-        self.counters.invalid_reasons[reason.split(":")[0]] = (
-            self.counters.invalid_reasons.get(reason.split(":")[0], 0) + 1
-        )
+        head = reason.split(":")[0]
+        self.counters.invalid_reasons[head] = self.counters.invalid_reasons.get(head, 0) + 1
         self._was_valid = False
         self._straight_since = (
             None if reason.startswith(("turn", "out of", "heading", "EKF reset")) else (self._straight_since)
         )
-        return EstimateRow(
-            time_s=self._row_time(t), valid=False, wind_ned_mps=_NAN3, var_ned_m2ps2=_NAN3,
-            cov_ned=np.full((3, 3), math.nan), reason=reason,
-            parametric=not self.gain.is_nominal, time_usec=round(t * 1e6),
+        return EstimateRow.handed_over(
+            self._row_time(t), False, NAN3_RO, NAN3_RO, NAN33_RO, reason, not self.gain.is_nominal,
+            None, round(t * 1e6),
         )  # fmt: skip
 
     def _row_time(self, t: float) -> float:
@@ -423,7 +431,10 @@ class Estimator:
             if s.sample is None:
                 return self._invalid(t, f"no data yet: {key}")
             assert s.last_t is not None
-            if t - s.last_t > self._stale_limit(key, s):
+            # _stale_limit(key, s), in line
+            measured = self.cfg.stale_periods * (s.dt_ema or 0.0)
+            limit = min(max(self._stale_s[key], measured), self.cfg.max_stale_s)
+            if t - s.last_t > limit:
                 return self._invalid(t, f"stale: {key} ({t - s.last_t:.2f} s old)")
         if unhealthy is not None:
             return self._invalid(t, unhealthy)
@@ -478,7 +489,7 @@ class Estimator:
             assert self._airspeed is not None
             dy[9] = self._airspeed - self.v_trim  # Delta V_a ~ Delta u_r (offline_synth.augment)
         np.subtract(u, u_ref, out=self._du)
-        if not (np.isfinite(dy).all() and np.isfinite(self._du).all()):
+        if not (all(map(math.isfinite, dy.tolist())) and all(map(math.isfinite, self._du.tolist()))):
             self.counters.bad_values += 1
             return self._invalid(t, "non-finite measurement")
         est = self.filter.step(self._du, dy)
@@ -486,10 +497,10 @@ class Estimator:
         wind = R @ est.wind_track_mps
         cov = R @ est.cov_track_m2ps2 @ R.T
         self.counters.valid_steps += 1
-        return EstimateRow(
-            time_s=self._row_time(t), valid=True, wind_ned_mps=wind, var_ned_m2ps2=np.diag(cov),
-            cov_ned=cov, reason="", parametric=est.parametric, position_ned_m=X,
-            time_usec=round(t * 1e6),
+        # wind, cov and X are this step's own: handed over, not copied (X was copied by any
+        # segment start; np.diag(cov) is a read-only view of cov).
+        return EstimateRow.handed_over(
+            self._row_time(t), True, wind, np.diag(cov), cov, "", est.parametric, X, round(t * 1e6),
         )  # fmt: skip
 
     def _trim_reference(self, t: float, u: np.ndarray, theta: float) -> tuple[np.ndarray, float]:
@@ -551,25 +562,32 @@ class Estimator:
     def _inputs(self, act: ActuatorOutputs) -> np.ndarray | None:
         """Actuator outputs -> u = [dT, da, de, dr] with the gain file's mapping."""
         m = self.amap
+        plan = self._inputs_plan
+        if plan is None or plan[0] is not m:  # the mapping's constants, once per mapping
+            chans = [*m["aileron"], *m["elevator"], *m["rudder"], *m["throttle"]]
+            idx = tuple(tuple(c - 1 for c in m[k]) for k in ("throttle", "aileron", "elevator", "rudder"))
+            signs = tuple(m[f"{k}_sign"] for k in ("aileron", "elevator", "rudder"))
+            self._inputs_plan = plan = (m, max(chans), idx, signs)
+        _, max_chan, idx, signs = plan
         out = act.outputs
-        chans = [*m["aileron"], *m["elevator"], *m["rudder"], *m["throttle"]]
-        if max(chans) > len(out):
+        if max_chan > len(out):
             return None
         pmin, pmax, pc = m["pwm_min_us"], m["pwm_max_us"], m["pwm_center_us"]
         smax = m["surface_max_rad"]
 
-        def mean(ch: list[int]) -> float:
-            return sum(out[c - 1] for c in ch) / len(ch)
-
+        means = []  # of the throttle, aileron, elevator, rudder channels: sum(...) / len(...)
+        for ch in idx:
+            total: float = 0  # an int, as sum() starts
+            for i in ch:
+                total += out[i]
+            means.append(total / len(ch))
         if act.normalized:  # surfaces -1..1, motors 0..1 (PX4 actuator_servos / _motors)
-            thr = mean(m["throttle"])
-            surf = [mean(m[k]) * smax * m[f"{k}_sign"] for k in ("aileron", "elevator", "rudder")]
+            thr = means[0]
+            surf = [mean * smax * sign for mean, sign in zip(means[1:], signs, strict=True)]
         else:
             half = 0.5 * (pmax - pmin)
-            thr = (mean(m["throttle"]) - pmin) / (pmax - pmin)
-            surf = [
-                (mean(m[k]) - pc) / half * smax * m[f"{k}_sign"] for k in ("aileron", "elevator", "rudder")
-            ]
+            thr = (means[0] - pmin) / (pmax - pmin)
+            surf = [(mean - pc) / half * smax * sign for mean, sign in zip(means[1:], signs, strict=True)]
         return np.array([thr, surf[0], surf[1], surf[2]])
 
     def summary(self) -> dict[str, object]:
