@@ -83,6 +83,61 @@ def row(name: str, case: dict[str, Any], r: dict[str, Any]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def gain_row(case_dir: Path, gain_path: str) -> str:
+    """A given gPC gain file (e.g. `synth --uncertain-params all --order 2 --solver structured`,
+    whose synthesis alone is longer than a bench run) on a finished case's flight: onboard's
+    filter step over the same results segment, against that case's Monte Carlo of the nominal
+    filter (the same draws: the Monte Carlo depends on the uncertain set and the seed, not on p)."""
+    from offline_synth.airframe import load_airframe
+    from offline_synth.study import (
+        _read_records,
+        longest_segment,
+        pct_reduction,
+        replay,
+        run_on_segment,
+        synth_config,
+        var_metrics,
+    )  # fmt: skip
+    from offline_synth.synth import synthesize_gain
+    from onboard.gain_file import read_gain_file
+
+    r = json.loads((case_dir / "report.json").read_text())
+    c = r["config"]
+    scfg = StudyConfig(out_dir=str(case_dir), sitl="passes")
+    nom = synthesize_gain(load_airframe(None), synth_config(scfg, "blockwise", nominal=True))
+    _, segs = replay(_read_records(str(case_dir / "flight.tlog")), nom.gain, record=True)
+    seg = longest_segment(segs)
+    if seg.boot_s.size != r["segment"]["steps"]:  # pragma: no cover - another flight
+        raise SystemExit(f"{case_dir}: the replayed segment is not the case's")
+    g = read_gain_file(gain_path)
+    if list(g.meta.uncertain_set) != list(r["uncertain"]):
+        raise SystemExit(f"{gain_path}: uncertain set differs from case {case_dir.name}'s")
+    t0 = time.perf_counter()
+    _, var = run_on_segment(g, seg)
+    t_run = time.perf_counter() - t0
+    nomm = r["table4"]["blockwise"]["nominal"]
+    m = var_metrics(var)
+    pct = pct_reduction(nomm, m)
+    cells = [
+        f"`{case_dir.name}` with `{Path(gain_path).name}`",
+        str(len(r["uncertain"])),
+        str(g.meta.order),
+        str(g.extra.get("synth_config", {}).get("solver", "?")),
+        str(g.n_states),
+        f"{r['synthesis']['nominal']['gamma']:.4g} / {g.meta.gamma:.4g}",
+        " / ".join(f"{f(a)} → {f(b)} ({f(p, 3)} %)" for a, b, p in zip(nomm["avg"], m["avg"], pct["avg"])),
+        "(the case's)",
+        "—",
+        "(the case's)",
+        f"{c['samples']} ({r['crosscheck']['unstable']})",
+        f"{g.extra.get('hinf', {}).get('solve_time_s', math.nan):.0f} (H∞ solve, from the file)",
+        "—",
+        "—",
+        f"gPC run {t_run:.0f}",
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0, help="sitl flight seconds (default 60)")
@@ -92,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-root", default="bench/out/study_more", help="study output directories")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None, help="Dask address or 'local' (default: process pool)")
+    ap.add_argument("--gain-on", action="append", default=[], metavar="CASE=FILE",
+                    help="also: this gPC gain file on a finished case's flight")  # fmt: skip
     ap.add_argument("--render-only", action="store_true",
                     help="do not run: the table from the report.json files under --out-root")  # fmt: skip
     a = ap.parse_args(argv)
@@ -142,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             r = run_study(cfg)
         print(row(name, case, r), flush=True)
+    for spec in a.gain_on:
+        name, _, path = spec.partition("=")
+        print(gain_row(Path(a.out_root) / name, path), flush=True)
     print(
         "\nAvg variance: Table 4's average over the results segment of the track-frame variance (w_N, "
         "w_E, w_D on the north-south segment). The nominal row is the Monte Carlo of the nominal filter "
