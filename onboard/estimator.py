@@ -498,9 +498,9 @@ class Estimator:
         cov = R @ est.cov_track_m2ps2 @ R.T
         self.counters.valid_steps += 1
         # wind, cov and X are this step's own: handed over, not copied (X was copied by any
-        # segment start; np.diag(cov) is a read-only view of cov).
+        # segment start; cov.diagonal(), what np.diag(cov) returns, is a read-only view of cov).
         return EstimateRow.handed_over(
-            self._row_time(t), True, wind, np.diag(cov), cov, "", est.parametric, X, round(t * 1e6),
+            self._row_time(t), True, wind, cov.diagonal(), cov, "", est.parametric, X, round(t * 1e6),
         )  # fmt: skip
 
     def _trim_reference(self, t: float, u: np.ndarray, theta: float) -> tuple[np.ndarray, float]:
