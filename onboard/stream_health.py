@@ -42,7 +42,7 @@ class HealthConfig:
 class StreamHealth:
     """The samples of one stream in the current window, its established rate and its drops."""
 
-    __slots__ = ("baseline_hz", "cfg", "dropped", "expected_hz", "slow", "t_first", "times")
+    __slots__ = ("baseline_hz", "cfg", "dropped", "expected_hz", "slow", "t_first", "times", "w")
 
     def __init__(self, cfg: HealthConfig, expected_hz: float | None = None) -> None:
         self.cfg = cfg
@@ -52,6 +52,7 @@ class StreamHealth:
         self.baseline_hz: float | None = None
         self.t_first: float | None = None
         self.slow = False  # flagged slow: cleared only at clear_rate_fraction (no flicker)
+        self.w = self.window_s()  # the window (s): changes only with the established rate
 
     def restart(self) -> None:
         """The autopilot's clock restarted (reboot): forget the window, keep the rates."""
@@ -70,15 +71,18 @@ class StreamHealth:
         if self.t_first is None:
             self.t_first = t
         self.times.append(t)
-        w = self.window_s()
+        w = self.w
         _trim(self.times, t - w)
-        _trim(self.dropped, t - w)
+        if self.dropped:
+            _trim(self.dropped, t - w)
         if t - self.t_first >= w:
             rate = len(self.times) / w
             if self.baseline_hz is None:
                 self.baseline_hz = rate
             elif dt is not None:
                 self.baseline_hz += min(1.0, dt / self.cfg.baseline_tau_s) * (rate - self.baseline_hz)
+            if self.expected_hz is None:
+                self.w = self.window_s()
 
     def dropped_at(self, t_newest: float) -> None:
         """A duplicate or reordered sample arrived while the newest was at t_newest (s)."""
@@ -86,29 +90,33 @@ class StreamHealth:
 
     def problem(self, name: str, t: float) -> str | None:
         """Why the stream cannot be trusted at step time t (s), or None."""
-        if self.t_first is None:
+        t_first = self.t_first
+        if t_first is None:
             return None
-        w = self.window_s()
-        _trim(self.times, t - w)  # later steps are later: what is trimmed is never needed again
-        _trim(self.dropped, t - w)
-        if t - self.t_first < w:
+        w = self.w
+        times = self.times
+        t_min = t - w
+        while times and times[0] <= t_min:  # later steps are later: never needed again
+            times.popleft()
+        if t - t_first < w:
             return None
-        n = len(self.times)
-        n_bad = len(self.dropped)
+        n = len(times)
+        n_bad = 0
+        if self.dropped:
+            _trim(self.dropped, t_min)
+            n_bad = len(self.dropped)
         if n_bad and n_bad > self.cfg.max_link_fault_fraction * (n + n_bad):
             return f"link: {name} {100.0 * n_bad / (n + n_bad):.0f} % of samples duplicated or reordered"
-        if self.expected_hz is not None:
-            expected, what = self.expected_hz, "requested"
-        elif self.baseline_hz is not None:
-            expected, what = self.baseline_hz, "established"
-        else:
+        expected = self.expected_hz or self.baseline_hz
+        if expected is None:
             return None
         rate = n / w
         limit = self.cfg.clear_rate_fraction if self.slow else self.cfg.min_rate_fraction
         self.slow = rate < limit * expected
-        if self.slow:
-            return f"rate: {name} {rate:.1f} Hz, {what} {expected:.1f} Hz"
-        return None
+        if not self.slow:
+            return None
+        what = "requested" if self.expected_hz is not None else "established"
+        return f"rate: {name} {rate:.1f} Hz, {what} {expected:.1f} Hz"
 
     def as_dict(self) -> dict[str, float | None]:
         return {"expected_hz": self.expected_hz, "established_hz": self.baseline_hz}
