@@ -255,16 +255,19 @@ def bench_live(seconds: float = 30.0) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------ 4. footprint
-_IMPORT_CODE = ("import onboard.cli, onboard.pipeline, onboard.sources.tlog, onboard.sources.live, "
-                "onboard.sinks.csv_sink")
+# onboard.__main__ first: `python -m onboard` runs it (its BLAS thread settings come before numpy).
+_IMPORT_CODE = ("import onboard.__main__, onboard.cli, onboard.pipeline, onboard.sources.tlog, "
+                "onboard.sources.live, onboard.sinks.csv_sink")
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def bench_imports(reps: int = 3) -> dict[str, Any]:
     """Import time of what `replay`/`run` import: -X importtime (wall) and CPU time."""
     best = float("inf")
+    env = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}  # as a user starts it
     for _ in range(reps):
         p = subprocess.run([sys.executable, "-X", "importtime", "-c", _IMPORT_CODE],
-                           capture_output=True, text=True, check=True)  # fmt: skip
+                           capture_output=True, text=True, check=True, env=env)  # fmt: skip
         total_us = 0
         roots = set(_IMPORT_CODE.removeprefix("import ").split(", "))
         for line in p.stderr.splitlines():
@@ -275,9 +278,9 @@ def bench_imports(reps: int = 3) -> dict[str, Any]:
     cpu = float("inf")
     for _ in range(reps):  # CPU time of the imports: child CPU minus that of a bare interpreter
         c0 = _children_cpu()
-        subprocess.run([sys.executable, "-c", "pass"], check=True)
+        subprocess.run([sys.executable, "-c", "pass"], check=True, env=env)
         c1 = _children_cpu()
-        subprocess.run([sys.executable, "-c", _IMPORT_CODE], check=True)
+        subprocess.run([sys.executable, "-c", _IMPORT_CODE], check=True, env=env)
         cpu = min(cpu, (_children_cpu() - c1) - (c1 - c0))
     return {"import_wall_s": best, "import_cpu_s": cpu}
 
