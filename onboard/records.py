@@ -127,7 +127,8 @@ class Heartbeat:
 @dataclass(frozen=True, slots=True)
 class VfrHud:
     """VFR_HUD. The MAVLink message has no time field (``time_boot_us`` None: use
-    ``Received.recv_time_s``); a ULog airspeed topic read as VfrHud carries its timestamp."""
+    ``Received.recv_time_s``); a ULog airspeed topic read as VfrHud carries its timestamp
+    and only the airspeed: its other fields are NaN (not carried by that source)."""
 
     airspeed_mps: float
     groundspeed_mps: float

@@ -39,6 +39,7 @@ from onboard.mavlink.decode import (
     MAX_WIND_MPS,
     Decoder,
 )
+from onboard.records import VfrHud
 
 REJECT_KEYS = ("junk_bytes", "bad_crc", "bad_data", "unknown_msgid", "unsupported_type", "nan_field",
                "epoch_time", "not_updated", "signed_no_key", "bad_signature", "unsigned_rejected",
@@ -98,7 +99,10 @@ def record_problem(rec: object) -> str | None:
     for f in dataclasses.fields(rec):  # type: ignore[arg-type]
         v = getattr(rec, f.name)
         if isinstance(v, float):
-            if not math.isfinite(v) and not (f.name == "wind_d_mps"):
+            # NaN by design: WIND's vertical component, and the VfrHud fields a ULog airspeed
+            # topic does not carry (onboard/records.py VfrHud); a finite value is still checked.
+            hud_nan = isinstance(rec, VfrHud) and f.name != "airspeed_mps" and math.isnan(v)
+            if not math.isfinite(v) and not (f.name == "wind_d_mps" or hud_nan):
                 return f"{type(rec).__name__}.{f.name}={v}"
             lim = _LIMITS.get(f.name)
             if lim is not None and abs(v) > lim:
