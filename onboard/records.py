@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
-from typing import Any, TypeVar
+from dataclasses import dataclass, field
+from typing import TypeVar
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,20 +244,11 @@ _T = TypeVar("_T")
 
 def positional_maker(cls: type[_T]) -> Callable[..., _T]:
     """A constructor of the frozen slots dataclass ``cls`` taking every field positionally,
-    in declaration order, with no defaults: the same instance as ``cls(*values)``, built by
-    writing the slots directly (the generated ``__init__`` goes through ``object.__setattr__``
-    once per field, about twice as slow; the hot path of a replay builds ~200 records/s of log)."""
-    names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-    ns: dict[str, Any] = {"_new": object.__new__, "_cls": cls}
-    body = []
-    for i, name in enumerate(names):
-        ns[f"_set{i}"] = cls.__dict__[name].__set__  # the slot's member descriptor
-        body.append(f"    _set{i}(o, {name})\n")
-    src = f"def make({', '.join(names)}):\n    o = _new(_cls)\n{''.join(body)}    return o\n"
-    exec(src, ns)  # generated from the dataclass's own field names
-    make: Callable[..., _T] = ns["make"]
-    make.__doc__ = f"{cls.__name__}({', '.join(names)}), positional"
-    return make
+    in declaration order: its own generated ``__init__``. (Writing the slots through their
+    member descriptors from generated code is ~1.5 us per record faster, ~2 % of a replay,
+    but needs ``exec``, which tests/reliability/test_safe_defaults.py rules out; a Python loop
+    over the descriptors is slower than ``__init__``.)"""
+    return cls
 
 
 def euler_from_quaternion_wxyz(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
