@@ -118,7 +118,7 @@ def replay(
 ) -> tuple[FilterTrace, list[SegmentData]]:
     """Run onboard's Estimator (the runtime's front end and filter step) over the records.
 
-    With `record`, the (du, dy) of every filter step are captured (the filter's `step` is
+    With `record`, the (du, dy) of every filter step are captured (the filter's `step_ned` is
     wrapped on this instance only) and returned per segment.
     """
     from onboard.config import OnboardConfig, estimator_config
@@ -127,7 +127,7 @@ def replay(
     est = Estimator(gain, estimator_config(OnboardConfig().estimator))
     steps: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, float]] = []
     if record:
-        inner = est.filter.step
+        inner = est.filter.step_ned
 
         def step(du: Any, dy: Any) -> Any:
             seg = est._segment  # the segment the estimator is stepping in (read only)
@@ -143,7 +143,7 @@ def replay(
             )
             return inner(du, dy)
 
-        est.filter.step = step  # type: ignore[method-assign]
+        est.filter.step_ned = step  # type: ignore[method-assign]
     rows = est.feed_many(records)
     n = len(rows)
     boot = np.array([math.nan if r.time_usec is None else r.time_usec * 1e-6 for r in rows]).reshape(n)

@@ -26,7 +26,7 @@ Frames and validity: see `onboard.frames`. Each valid step: x+ = Phi x + Gamma_u
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -36,11 +36,21 @@ from onboard.frames import (
     EnvelopeConfig,
     Segment,
     envelope_violation,
+    heading_residual_rates,
     measurement_perturbation,
     start_segment,
     wrap_pi,
 )
 from onboard.gain_file import GainFile
+from onboard.mavlink.columns import (
+    K_ACTUATORS,
+    K_ATTITUDE,
+    K_POSITION,
+    K_RATES,
+    K_VFR,
+    ColumnBatch,
+    StreamColumns,
+)
 from onboard.records import (
     ActuatorOutputs,
     Attitude,
@@ -52,7 +62,7 @@ from onboard.records import (
     VehicleStatus,
     VfrHud,
 )
-from onboard.sinks.base import NAN3_RO, NAN33_RO, EstimateRow
+from onboard.sinks.base import EstimateRow, invalid_step_row, step_row, step_rows
 from onboard.stream_health import HealthConfig, StreamHealth
 
 MAV_TYPE_FIXED_WING = 1
@@ -64,6 +74,10 @@ _ZERO33 = np.zeros((3, 3))
 _STREAM_OF_TYPE: dict[type, str] = {
     Attitude: "attitude", PositionNed: "position", ActuatorOutputs: "actuators", BodyRates: "rates",
 }  # fmt: skip
+#: feed_columns runs its deferred filter steps (and hands their rows over) this often at most
+_DEFER_STEPS = 500
+#: Invalid reasons that end straight flight (settling starts again once they clear).
+_LEAVES_STRAIGHT = ("turn", "out of", "heading", "EKF reset")
 _JUMP_STREAMS = frozenset({"attitude", "position"})  # the streams _check_jump checks
 
 
@@ -79,6 +93,9 @@ class EstimatorConfig:
     max_gap_s: float = 5.0
     input_trim_tau_s: float | None = 30.0  # None: perturb about the model's trim (see _trim_reference)
     adapt_pitch_trim: bool = True
+    # Remove from Delta X_T the second-order track-frame motion of a heading off psi_s
+    # (frames.heading_residual_rates), integrated over the segment (trapezoid rule).
+    heading_residual: bool = True
     gate_tau_s: float = 1.0  # time constant of the low-passed bank / yaw rate used for gating
     envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
     position_jump_m: float = 5.0  # EKF reset: position off its dead-reckoned value by more
@@ -132,8 +149,10 @@ class Estimator:
         self.v_trim = gain.meta.trim_airspeed_mps
         self.theta_trim = float(gain.x_trim[4])
         self.u_trim = np.array(gain.u_trim, dtype=float)
+        self.u_trim_f: tuple[float, ...] = tuple(self.u_trim.tolist())
         self.amap = dict(gain.meta.actuator_mapping)
         self.counters = Counters()
+        self._parametric = not gain.is_nominal
         self.t_origin_s: float | None = None  # first sample: rows are timed from here
         self._streams = {k: _Stream() for k in ("attitude", "position", "actuators", "rates")}
         self._next_k: int | None = None
@@ -146,10 +165,9 @@ class Estimator:
         self._airspeed: float | None = None
         self._act_key: tuple[str, int] | None = None
         self._gate: list[float] | None = None  # low-passed [bank, yaw rate] for gating
-        self._u_ref: np.ndarray | None = None  # running [u, theta] trim (see _trim_reference)
-        self._ref_buf = np.zeros(5)
+        self._u_ref: list[float] | None = None  # running [u, theta] trim (see _trim_reference)
         self._u_ref_t0 = 0.0
-        self._dy = np.zeros(gain.n_y)
+        self._heading_res = [0.0, 0.0, 0.0, 0.0]  # integral along, cross (m); last rates (m/s)
         # Beyond the paper: a gain synthesized with the airspeed as 10th measurement
         # (`synth --airspeed`) takes Delta V_a = VFR_HUD.airspeed - V_trim.
         self._use_airspeed = gain.n_y == 10 and gain.meta.measurement_names[9] == "V_a"
@@ -158,7 +176,10 @@ class Estimator:
         self._quat_reset_counter: int | None = None
         self._last_recv_s: float | None = None  # receive time of the newest stream sample
         self._outage: tuple[float, float, float | None] | None = None  # see _reboot
-        self._du = np.zeros(4)
+        # feed_columns: valid steps deferred (their rows are ints, indices into _done until run)
+        self._deferred: list[tuple[list[float], float, float, float, float, int]] | None = None
+        self._deferred_base = 0
+        self._done: dict[int, EstimateRow] = {}
         self._inputs_plan: tuple[object, int, tuple[tuple[int, ...], ...], tuple[float, ...]] | None = None
         self._stale_s = {
             k: max(self.cfg.min_stale_s, self.cfg.stale_periods * p)
@@ -168,6 +189,13 @@ class Estimator:
             k: StreamHealth(self.cfg.health, self.cfg.expected_rate_hz.get(k))
             for k in ("attitude", "position", "actuators")
         }
+        # _step's staleness test: (name, stream, nominal stale limit) of the streams it steps on
+        self._stale_items = [
+            (k, self._streams[k], self._stale_s[k]) for k in ("attitude", "position", "actuators")
+        ]
+        self._stale_cfg = (self.cfg.stale_periods, self.cfg.max_stale_s)
+        self._last_act: ActuatorOutputs | None = None  # _inputs of the newest actuator sample, kept
+        self._last_u: tuple[float, float, float, float] | None = None
 
     # ------------------------------------------------------------------ input records
     def feed(self, item: Received) -> list[EstimateRow]:
@@ -243,6 +271,177 @@ class Estimator:
         stream.sample = rec
         self._last_recv_s = item.recv_time_s
         return rows
+
+    # ------------------------------------------------------------------ columns (tlog replay)
+    def feed_columns(
+        self, batch: ColumnBatch, emit: Callable[[list[EstimateRow]], None] | None = None
+    ) -> list[EstimateRow] | None:
+        """:meth:`feed` of every record of a ColumnBatch, in log order, without building them.
+
+        Taken only where the per-record path would do nothing the columns cannot: no pending
+        reboot; every stream's times strictly after its newest sample (no duplicate, reordered
+        or rebooted sample); one actuator stream, the one in use; no EKF-reset jump (the same
+        tests as _check_jump, with a 1 % margin on their limits). Otherwise returns None and
+        changes nothing: feed ``batch.records()`` then. Each stream sample updates the stream
+        as feed does (period EMA, health, time); a step sees the newest samples, built as
+        records then; VFR_HUD and the other records as in feed. Rows: those feed returns, in
+        order: returned, or handed to ``emit`` in lists as they are done (every _DEFER_STEPS
+        valid steps at most: memory stays bounded) and [] returned. Same rows and state as
+        feeding the records: tests/onboard/test_replay_columns.py."""
+        if self._resume_run_s is not None or self._outage is not None or not self._columns_ok(batch):
+            return None
+        cols = batch.cols
+        streams = [self._streams[k] for k in ("attitude", "position", "actuators", "rates")]
+        healths = [self._health.get(k) for k in ("attitude", "position", "actuators", "rates")]
+        secs = [(c.t_us * 1e-6).tolist() for c in cols[:K_VFR]]  # t_us * 1e-6, as feed
+        newest = [-1, -1, -1, -1]  # index of each stream's newest sample in this batch (-1: before it)
+        built = [-1, -1, -1, -1]
+        rows: list[EstimateRow] = []
+        out: list[EstimateRow] = []
+        act = cols[K_ACTUATORS]
+        if act.t_us.size and self._act_key is None:
+            self._act_key = ("SERVO_OUTPUT_RAW", int(act.port[0]))
+        self._deferred, self._deferred_base, self._done = [], 0, {}
+
+        def hand_over() -> None:  # the deferred steps run, every row so far out, in order
+            self._run_deferred()
+            done = self._done
+            ready = [done[r] if type(r) is int else r for r in rows]  # type: ignore[index]
+            rows.clear()
+            done.clear()
+            if emit is None:
+                out.extend(ready)
+            elif ready:
+                emit(ready)
+
+        try:
+            self._feed_columns(batch, streams, healths, secs, newest, built, rows, hand_over)
+            hand_over()
+        finally:
+            self._deferred = None
+            self._done = {}
+        for kind, j in reversed(batch.order):  # the receive time of the newest stream sample
+            if kind < K_VFR:
+                self._last_recv_s = float(cols[kind].recv_s[j])
+                break
+        return out
+
+    def _feed_columns(
+        self, batch: ColumnBatch, streams: list[_Stream], healths: list[StreamHealth | None],
+        secs: list[list[float]], newest: list[int], built: list[int], rows: list[EstimateRow],
+        hand_over: Callable[[], None],
+    ) -> None:  # fmt: skip
+        """feed_columns' loop over the records (see there)."""
+        cols = batch.cols
+        period = self.period_s
+        floor = math.floor
+        vfr_air = cols[K_VFR].vals[:, 0].tolist() if cols[K_VFR].vals.size else []
+        att_stream = streams[K_ATTITUDE]
+        n_stream = 0
+        for kind, j in batch.order:
+            if kind < K_VFR:
+                n_stream += 1
+                t = secs[kind][j]
+                if self.t_origin_s is None:
+                    self.t_origin_s = t
+                next_k = self._next_k
+                if next_k is None or floor(t / period + 1e-9) >= next_k:
+                    for k in range(3):  # the step reads the newest samples: built as feed stored them
+                        if newest[k] != built[k]:
+                            streams[k].sample = batch.sample(k, newest[k])
+                            built[k] = newest[k]
+                    rows.extend(self._flush_to(t))
+                    if len(self._deferred or ()) >= _DEFER_STEPS:
+                        hand_over()
+                s = streams[kind]
+                dt = None if s.last_t is None else t - s.last_t
+                if dt is not None:
+                    s.dt_ema = dt if s.dt_ema is None else 0.95 * s.dt_ema + 0.05 * dt
+                h = healths[kind]
+                if h is not None:
+                    h.accepted(t, dt)
+                s.last_t = t
+                newest[kind] = j
+            elif kind == K_VFR:
+                n_stream += 1
+                a = vfr_air[j]
+                self._airspeed = a if math.isfinite(a) else None
+                self._airspeed_boot_s = att_stream.last_t  # (MAVLink VFR_HUD has no time field)
+            else:
+                rows.extend(self.feed(batch.extra[j]))
+        self.counters.records += n_stream
+        for k in range(4):
+            if newest[k] != built[k] and newest[k] >= 0:
+                streams[k].sample = batch.sample(k, newest[k])
+
+    def _columns_ok(self, batch: ColumnBatch) -> bool:
+        """The checks of feed_columns (see there)."""
+        cols = batch.cols
+        for kind, key in ((K_ATTITUDE, "attitude"), (K_POSITION, "position"), (K_ACTUATORS, "actuators"),
+                          (K_RATES, "rates")):  # fmt: skip
+            t = cols[kind].t_us
+            if not t.size:
+                continue
+            last = self._streams[key].last_t
+            if last is not None and int(t[0]) * 1e-6 <= last:
+                return False
+            if t.size > 1 and bool((np.diff(t) <= 0).any()):
+                return False
+        act = cols[K_ACTUATORS]
+        if act.t_us.size:
+            ports = set(act.port.tolist())
+            if len(ports) != 1:
+                return False
+            act_key = ("SERVO_OUTPUT_RAW", next(iter(ports)))
+            if self._act_key is None:
+                if not any(math.isfinite(v) and v != 0.0 for v in act.vals[0].tolist()):
+                    return False
+            elif act_key != self._act_key:
+                return False
+        return not self._jump_possible(cols[K_POSITION], "position") and not self._jump_possible(
+            cols[K_ATTITUDE], "attitude")
+
+    def _jump_possible(self, c: StreamColumns, key: str) -> bool:
+        """Whether _check_jump could note an EKF reset between consecutive samples of c (and
+        the stream's newest sample before them): its tests on arrays, limits less 1 %."""
+        if not c.t_us.size:
+            return False
+        t = c.t_us * 1e-6
+        v = list(c.vals.T)
+        prev = self._streams[key].sample
+        if prev is not None:
+            last_t = self._streams[key].last_t
+            assert last_t is not None
+            t = np.concatenate([[last_t], t])
+            if key == "position":
+                assert isinstance(prev, PositionNed)
+                head = [prev.x_m, prev.y_m, prev.z_m, prev.vx_mps, prev.vy_mps, prev.vz_mps]
+            else:
+                assert isinstance(prev, Attitude)
+                p0, q0, r0 = prev.rollspeed_radps, prev.pitchspeed_radps, prev.yawspeed_radps
+                if p0 is None or q0 is None or r0 is None:
+                    return True
+                head = [prev.roll_rad, prev.pitch_rad, prev.yaw_rad, p0, q0, r0]
+            v = [np.concatenate([[h], x]) for h, x in zip(head, v, strict=True)]
+        if t.size < 2:
+            return False
+        dt = np.diff(t)
+        near = dt <= self.cfg.jump_check_max_dt_s
+        if key == "position":
+            x, y, z, vx, vy, vz = v
+            ex = x[:-1] + 0.5 * (vx[:-1] + vx[1:]) * dt - x[1:]
+            ey = y[:-1] + 0.5 * (vy[:-1] + vy[1:]) * dt - y[1:]
+            ez = z[:-1] + 0.5 * (vz[:-1] + vz[1:]) * dt - z[1:]
+            err = np.sqrt(ex * ex + ey * ey + ez * ez)
+            return bool((near & ~(err <= 0.99 * self.cfg.position_jump_m)).any())
+        roll, pitch, yaw, _, q, r = v
+        c_ = np.cos(pitch)
+        term = (q * np.sin(roll) + r * np.cos(roll)) / np.where(np.abs(c_) < 0.1, 1.0, c_)
+        checked = near & (np.abs(c_[:-1]) >= 0.1) & (np.abs(c_[1:]) >= 0.1)
+        psidot = 0.5 * (term[:-1] + term[1:])
+        d = yaw[1:] - yaw[:-1] - psidot * dt
+        err = np.abs((d + math.pi) % (2.0 * math.pi) - math.pi)
+        return bool((checked & ~(err <= 0.99 * self.cfg.yaw_jump_rad)).any())
 
     def _note_dropped(self, key: str, t_newest: float) -> None:
         health = self._health.get(key)
@@ -400,16 +599,13 @@ class Estimator:
         return min(max(self._stale_s[key], measured), self.cfg.max_stale_s)
 
     def _invalid(self, t: float, reason: str) -> EstimateRow:
-        head = reason.split(":")[0]
-        self.counters.invalid_reasons[head] = self.counters.invalid_reasons.get(head, 0) + 1
+        head = reason.partition(":")[0]
+        reasons = self.counters.invalid_reasons
+        reasons[head] = reasons.get(head, 0) + 1
         self._was_valid = False
-        self._straight_since = (
-            None if reason.startswith(("turn", "out of", "heading", "EKF reset")) else (self._straight_since)
-        )
-        return EstimateRow.handed_over(
-            self._row_time(t), False, NAN3_RO, NAN3_RO, NAN33_RO, reason, not self.gain.is_nominal,
-            None, round(t * 1e6),
-        )  # fmt: skip
+        if reason.startswith(_LEAVES_STRAIGHT):
+            self._straight_since = None
+        return invalid_step_row(self._row_time(t), reason, self._parametric, round(t * 1e6))
 
     def _row_time(self, t: float) -> float:
         return t + self._offset_s - (self.t_origin_s or 0.0)
@@ -426,21 +622,20 @@ class Estimator:
         if self._ekf_reset is not None:
             reason, self._ekf_reset = self._ekf_reset, None
             return self._invalid(t, reason)
-        for key in ("attitude", "position", "actuators"):
-            s = self._streams[key]
+        stale_periods, max_stale = self._stale_cfg
+        for key, s, stale_s in self._stale_items:
             if s.sample is None:
                 return self._invalid(t, f"no data yet: {key}")
             assert s.last_t is not None
             # _stale_limit(key, s), in line
-            measured = self.cfg.stale_periods * (s.dt_ema or 0.0)
-            limit = min(max(self._stale_s[key], measured), self.cfg.max_stale_s)
+            limit = min(max(stale_s, stale_periods * (s.dt_ema or 0.0)), max_stale)
             if t - s.last_t > limit:
                 return self._invalid(t, f"stale: {key} ({t - s.last_t:.2f} s old)")
         if unhealthy is not None:
             return self._invalid(t, unhealthy)
-        att = self._streams["attitude"].sample
-        pos = self._streams["position"].sample
-        act = self._streams["actuators"].sample
+        att = self._stale_items[0][1].sample
+        pos = self._stale_items[1][1].sample
+        act = self._stale_items[2][1].sample
         assert isinstance(att, Attitude) and isinstance(pos, PositionNed)
         assert isinstance(act, ActuatorOutputs)
         pqr = self._rates(att)
@@ -451,21 +646,27 @@ class Estimator:
                 return self._invalid(t, "no data yet: airspeed (VFR_HUD)")
             if t - self._airspeed_boot_s > self.cfg.airspeed_stale_s:
                 return self._invalid(t, f"stale: airspeed ({t - self._airspeed_boot_s:.2f} s old)")
-        u = self._inputs(act)
+        if act is self._last_act:  # (records are immutable: 10 Hz actuators, 50 Hz steps)
+            u = self._last_u
+        else:
+            u = self._last_u = self._inputs(act)
+            self._last_act = act
         if u is None:
             return self._invalid(t, "actuator outputs do not cover the mapped channels")
-        X = np.array([pos.x_m, pos.y_m, pos.z_m])
+        x_m, y_m, z_m = pos.x_m, pos.y_m, pos.z_m
         speed = self._airspeed if self._airspeed is not None else math.hypot(pos.vx_mps, pos.vy_mps)
         # Gate on bank and yaw rate low-passed over `gate_tau_s`: turbulence makes them flicker
         # past the limits for a moment; a turn holds them there.
         a = min(1.0, self.period_s / self.cfg.gate_tau_s)
-        if self._gate is None:
-            self._gate = [att.roll_rad, pqr[2]]
+        roll, pitch, yaw = att.roll_rad, att.pitch_rad, att.yaw_rad
+        gate = self._gate
+        if gate is None:
+            self._gate = gate = [roll, pqr[2]]
         else:
-            self._gate[0] += a * (att.roll_rad - self._gate[0])
-            self._gate[1] += a * (pqr[2] - self._gate[1])
+            gate[0] += a * (roll - gate[0])
+            gate[1] += a * (pqr[2] - gate[1])
         why = envelope_violation(
-            self._gate[0], att.pitch_rad, att.yaw_rad, self._gate[1], speed, self.theta_trim, self.v_trim,
+            gate[0], pitch, yaw, gate[1], speed, self.theta_trim, self.v_trim,
             self.cfg.envelope, self._segment if self._was_valid else None,
         )  # fmt: skip
         if why:
@@ -477,33 +678,46 @@ class Estimator:
                 self._straight_since = t
             if t - self._straight_since < self.cfg.envelope.settle_s - 1e-9:
                 return self._invalid(t, "settling: straight flight not yet held")
-            self._new_segment(t, att.yaw_rad, X)
-        assert self._segment is not None
+            self._new_segment(t, yaw, np.array([x_m, y_m, z_m]))
         seg = self._segment
-        u_ref, theta_ref = self._trim_reference(t, u, att.pitch_rad)
-        dy = measurement_perturbation(
-            seg, t, X, att.roll_rad, att.pitch_rad, att.yaw_rad, pqr, theta_ref, self.v_trim,
-            self._dy,
-        )  # fmt: skip
+        assert seg is not None
+        u_ref, theta_ref = self._trim_reference(t, u, pitch)
+        dy = measurement_perturbation(seg, t, x_m, y_m, z_m, roll, pitch, yaw, pqr, theta_ref, self.v_trim)
         if self._use_airspeed:
             assert self._airspeed is not None
-            dy[9] = self._airspeed - self.v_trim  # Delta V_a ~ Delta u_r (offline_synth.augment)
-        np.subtract(u, u_ref, out=self._du)
-        if not (all(map(math.isfinite, dy.tolist())) and all(map(math.isfinite, self._du.tolist()))):
+            dy.append(self._airspeed - self.v_trim)  # Delta V_a ~ Delta u_r (offline_synth.augment)
+        if self.cfg.heading_residual:
+            # The segment's steps are consecutive valid ones (an invalid step ends the segment):
+            # trapezoid from its start, where dpsi = 0.
+            h = self._heading_res
+            ra, rc = heading_residual_rates(dy[5], self.v_trim)
+            if seg.t0_s < t:
+                h[0] += 0.5 * self.period_s * (ra + h[2])
+                h[1] += 0.5 * self.period_s * (rc + h[3])
+            h[2], h[3] = ra, rc
+            dy[0] -= h[0]
+            dy[1] -= h[1]
+        du = [u[0] - u_ref[0], u[1] - u_ref[1], u[2] - u_ref[2], u[3] - u_ref[3]]
+        # Finite entries only (NaN or inf in any one makes the sum non-finite; a finite sum of
+        # huge entries that overflows is checked entry by entry).
+        if not math.isfinite(sum(dy) + sum(du)) and not all(map(math.isfinite, dy + du)):
             self.counters.bad_values += 1
             return self._invalid(t, "non-finite measurement")
-        est = self.filter.step(self._du, dy)
-        R = seg.R_ned_from_track
-        wind = R @ est.wind_track_mps
-        cov = R @ est.cov_track_m2ps2 @ R.T
         self.counters.valid_steps += 1
-        # wind, cov and X are this step's own: handed over, not copied (X was copied by any
-        # segment start; cov.diagonal(), what np.diag(cov) returns, is a read-only view of cov).
-        return EstimateRow.handed_over(
-            self._row_time(t), True, wind, cov.diagonal(), cov, "", est.parametric, X, round(t * 1e6),
-        )  # fmt: skip
+        if self._deferred is not None:  # (feed_columns: the filter steps of a batch at once)
+            self._deferred.append((du + dy, self._row_time(t), x_m, y_m, z_m, round(t * 1e6)))
+            return len(self._deferred) - 1 + self._deferred_base  # type: ignore[return-value]
+        # w_NED = R_z(psi_s) w_T and R Sigma R^T, the rotation folded into the filter's output rows
+        wind, cov = self.filter.step_ned(du, dy)
+        # wind, cov and X are this step's own: handed over, not copied (cov.diagonal(), what
+        # np.diag(cov) returns, is a read-only view of cov).
+        return step_row(
+            self._row_time(t), wind, cov, self._parametric, np.array([x_m, y_m, z_m]), round(t * 1e6)
+        )
 
-    def _trim_reference(self, t: float, u: np.ndarray, theta: float) -> tuple[np.ndarray, float]:
+    def _trim_reference(
+        self, t: float, u: tuple[float, float, float, float], theta: float
+    ) -> tuple[Sequence[float], float]:
         """The input and pitch trim that the perturbations are taken about.
 
         With `input_trim_tau_s` None: the model's trim (u_trim, theta_trim). Otherwise the
@@ -519,20 +733,38 @@ class Estimator:
         """
         tau = self.cfg.input_trim_tau_s
         if tau is None:
-            return self.u_trim, self.theta_trim
-        r = self._ref_buf
-        r[:4] = u
-        r[4] = theta
-        if self._u_ref is None:
-            self._u_ref = r.copy()
+            return self.u_trim_f, self.theta_trim
+        ref = self._u_ref
+        if ref is None:
+            self._u_ref = ref = [*u, theta]
             self._u_ref_t0 = t
         else:
-            a = self.period_s / min(tau, max(self.period_s, t - self._u_ref_t0))
-            self._u_ref += min(a, 1.0) * (r - self._u_ref)
-        theta_ref = float(self._u_ref[4]) if self.cfg.adapt_pitch_trim else self.theta_trim
-        return self._u_ref[:4], theta_ref
+            # ref += min(a, 1) (r - ref) per entry, r = [u, theta]
+            a = min(self.period_s / min(tau, max(self.period_s, t - self._u_ref_t0)), 1.0)
+            ref[0] += a * (u[0] - ref[0])
+            ref[1] += a * (u[1] - ref[1])
+            ref[2] += a * (u[2] - ref[2])
+            ref[3] += a * (u[3] - ref[3])
+            ref[4] += a * (theta - ref[4])
+        theta_ref = ref[4] if self.cfg.adapt_pitch_trim else self.theta_trim
+        return ref, theta_ref
+
+    def _run_deferred(self) -> None:
+        """The filter steps feed_columns deferred (see _step), at once: their rows into _done."""
+        pending = self._deferred
+        if not pending:
+            return
+        means, covs = self.filter.step_many(np.array([p[0] for p in pending]))
+        rows = step_rows([p[1] for p in pending], means, covs, self._parametric,
+                         np.array([p[2:5] for p in pending]), [p[5] for p in pending])  # fmt: skip
+        base = self._deferred_base
+        self._done.update(zip(range(base, base + len(rows)), rows, strict=True))
+        self._deferred_base += len(pending)
+        pending.clear()
 
     def _new_segment(self, t: float, psi: float, X: np.ndarray) -> None:
+        if self._deferred:  # the state is read below: the deferred steps first
+            self._run_deferred()
         old = self._segment
         new = start_segment(t, psi, X)
         if old is not None:
@@ -547,6 +779,8 @@ class Estimator:
                 x[sl] = Rrel @ x[sl]
             self.filter.reset(x)
         self.filter.reset_rigid_body()
+        self.filter.set_track_heading(new.cos_psi, new.sin_psi)
+        self._heading_res = [0.0, 0.0, 0.0, 0.0]
         self._segment = new
         self._was_valid = True
         self.counters.segments += 1
@@ -559,7 +793,7 @@ class Estimator:
             return None
         return (att.rollspeed_radps, att.pitchspeed_radps, att.yawspeed_radps)
 
-    def _inputs(self, act: ActuatorOutputs) -> np.ndarray | None:
+    def _inputs(self, act: ActuatorOutputs) -> tuple[float, float, float, float] | None:
         """Actuator outputs -> u = [dT, da, de, dr] with the gain file's mapping."""
         m = self.amap
         plan = self._inputs_plan
@@ -574,6 +808,16 @@ class Estimator:
             return None
         pmin, pmax, pc = m["pwm_min_us"], m["pwm_max_us"], m["pwm_center_us"]
         smax = m["surface_max_rad"]
+        if not act.normalized and len(idx[0]) == len(idx[1]) == len(idx[2]) == len(idx[3]) == 1:
+            # one channel each (the common mapping): the loop below, in line (0 + x: its sum)
+            half = 0.5 * (pmax - pmin)
+            sa, se, sr = signs
+            return (
+                ((0 + out[idx[0][0]]) - pmin) / (pmax - pmin),
+                ((0 + out[idx[1][0]]) - pc) / half * smax * sa,
+                ((0 + out[idx[2][0]]) - pc) / half * smax * se,
+                ((0 + out[idx[3][0]]) - pc) / half * smax * sr,
+            )
 
         means = []  # of the throttle, aileron, elevator, rudder channels: sum(...) / len(...)
         for ch in idx:
@@ -588,7 +832,7 @@ class Estimator:
             half = 0.5 * (pmax - pmin)
             thr = (means[0] - pmin) / (pmax - pmin)
             surf = [(mean - pc) / half * smax * sign for mean, sign in zip(means[1:], signs, strict=True)]
-        return np.array([thr, surf[0], surf[1], surf[2]])
+        return (thr, surf[0], surf[1], surf[2])
 
     def summary(self) -> dict[str, object]:
         """Counters, plus the autopilot time (s since boot) of the first sample: row time 0."""

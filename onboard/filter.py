@@ -76,6 +76,8 @@ class WindFilter:
         self._zw = np.zeros((max(n_p - 1, 0), N_WIND))
         self._parametric = not gain.is_nominal
         self.n_steps = 0
+        self._m_out = self._m
+        self.set_track_heading(1.0, 0.0)
 
     # -- state -----------------------------------------------------------------------------
     def _use(self, k: int) -> None:
@@ -109,23 +111,107 @@ class WindFilter:
 
     # -- step -----------------------------------------------------------------------------
     def step(self, du: ArrayLike, dy: ArrayLike) -> WindEstimate:
-        """Advance one sample with input and measurement perturbations about trim."""
-        du_a = du if type(du) is np.ndarray else np.asarray(du)
-        dy_a = dy if type(dy) is np.ndarray else np.asarray(dy)
-        if du_a.shape != self._du.shape or dy_a.shape != self._dy.shape:
-            raise ValueError(
-                f"step needs du ({self._n_u},) and dy ({self._n_y},), "
-                f"got {du_a.shape} and {dy_a.shape}"
-            )
-        self._du[:] = du_a
-        self._dy[:] = dy_a
-        # NaN/inf anywhere in du or dy (sum of the entries as Python floats: not finite then)
-        if not math.isfinite(sum(self._uy.tolist())):
-            raise ValueError("filter input has non-finite entries (du or dy)")
+        """Advance one sample with input and measurement perturbations about trim.
+
+        ``du`` (n_u) and ``dy`` (n_y): arrays, or lists of floats (the estimator's per-step path).
+        """
+        if type(du) is list and type(dy) is list and len(du) == self._n_u and len(dy) == self._n_y:
+            uy = du + dy
+            # NaN/inf anywhere: the sum is not finite then (a finite sum that overflows: each entry)
+            if not math.isfinite(sum(uy)) and not all(map(math.isfinite, uy)):
+                raise ValueError("filter input has non-finite entries (du or dy)")
+            self._uy[:] = uy
+        else:
+            du_a = du if type(du) is np.ndarray else np.asarray(du)
+            dy_a = dy if type(dy) is np.ndarray else np.asarray(dy)
+            if du_a.shape != self._du.shape or dy_a.shape != self._dy.shape:
+                raise ValueError(
+                    f"step needs du ({self._n_u},) and dy ({self._n_y},), "
+                    f"got {du_a.shape} and {dy_a.shape}"
+                )
+            self._du[:] = du_a
+            self._dy[:] = dy_a
+            if not math.isfinite(sum(self._uy.tolist())):
+                raise ValueError("filter input has non-finite entries (du or dy)")
         np.matmul(self._m, self._xv, out=self._x_next)  # Φ x + Γ_u Δu + Γ_y Δy, Eq. (42)
         self._use(1 - self._cur)  # x⁺ is the state now
         self.n_steps += 1
         return self.estimate()
+
+    # -- the estimator's step: x⁺ and the NED outputs from one product ---------------------
+    @property
+    def parametric(self) -> bool:
+        """False for a nominal gain: its zero covariance means "not available"."""
+        return self._parametric
+
+    def set_track_heading(self, cos_psi: float, sin_psi: float) -> None:
+        """Fold the track→NED rotation R = R_z(ψ_s) of the current segment into the output rows
+        of :meth:`step_ned`: O = [M; S (I ⊗ R) Z_map M], with M = [Φ Γ_u Γ_y] and S scaling
+        coefficient j ≥ 1 by √⟨φ_j²⟩, so that one matrix-vector product gives x⁺ and the
+        rotated, scaled gPC coefficients of the mean wind."""
+        n, n_p = self.gain.n_states, self._n_p
+        R = np.array([[cos_psi, -sin_psi, 0.0], [sin_psi, cos_psi, 0.0], [0.0, 0.0, 1.0]])
+        rz = np.einsum("ik,pkn->pin", R, self._zmap.reshape(n_p, N_WIND, n))  # R Z_j, Eq. (41c)
+        rz[1:] *= np.sqrt(self.gain.norms[1:])[:, None, None]
+        self._z_out = np.ascontiguousarray(rz.reshape(N_WIND * n_p, n))  # x⁺ → [z_0; √⟨φ_j²⟩ R Z_j]
+        self._m_out = np.ascontiguousarray(np.vstack([self._m, self._z_out @ self._m]))
+
+    def step_ned(self, du: list[float], dy: list[float]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`step` for the estimator: lists of floats in, the new mean wind (3,) and its
+        covariance (3, 3) out, already in NED (rotated by :meth:`set_track_heading`'s heading):
+
+            [x⁺; z] = O [x; Δu; Δy]                          Eq. (42), (41c)
+            E[w̄_NED] = R Z_0 = z_0                            Eq. (30)
+            Cov[w̄_NED] = Σ_{j≥1} ⟨φ_j²⟩ (R Z_j)(R Z_j)ᵀ = Σ_j z_j z_jᵀ = R Cov[w̄] Rᵀ   Eq. (31c)
+
+        Fresh arrays, the caller's to keep. Raises ValueError on a non-finite entry."""
+        uy = du + dy
+        if len(du) != self._n_u or len(dy) != self._n_y:
+            raise ValueError(
+                f"step needs du ({self._n_u},) and dy ({self._n_y},), got {len(du)} and {len(dy)}"
+            )
+        if not math.isfinite(sum(uy)) and not all(map(math.isfinite, uy)):
+            raise ValueError("filter input has non-finite entries (du or dy)")
+        self._uy[:] = uy
+        o = self._m_out @ self._xv
+        n = self._x.shape[0]
+        self._x_next[:] = o[:n]
+        self._use(1 - self._cur)  # x⁺ is the state now
+        self.n_steps += 1
+        mean = o[n : n + N_WIND].copy()
+        if self._n_p == 1:
+            return mean, np.zeros((N_WIND, N_WIND))
+        zs = o[n + N_WIND :].reshape(self._n_p - 1, N_WIND)  # rows √⟨φ_j²⟩ (R Z_j)ᵀ
+        return mean, zs.T @ zs
+
+    def step_many(self, uy: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`step_ned` for k steps at once: ``uy`` (k, n_u + n_y) holds [Δu; Δy] of each
+        (finite, checked by the caller). The input terms of all steps in one product, then the
+        recursion, then the outputs of all steps in one product::
+
+            f_i = [Γ_u Γ_y] [Δu_i; Δy_i],   x_{i+1} = Φ x_i + f_i                 Eq. (42)
+            [z_0; z_j]_i = [R Z_0; √⟨φ_j²⟩ R Z_j] x_{i+1}                         Eq. (41c)
+
+        Returns the means (k, 3) and covariances (k, 3, 3) in NED, as step_ned does step by
+        step (equal to rounding: tests/onboard/test_filter.py)."""
+        n = self._x.shape[0]
+        k = uy.shape[0]
+        forcing = uy @ self._m[:, n:].T
+        phi = self._m[:, :n]
+        xs = np.empty((k, n))
+        x = self._x
+        for i in range(k):
+            x = np.matmul(phi, x, out=xs[i])
+            x += forcing[i]
+        self._x_next[:] = x
+        self._use(1 - self._cur)
+        self.n_steps += k
+        z = xs @ self._z_out.T
+        means = z[:, :N_WIND]
+        if self._n_p == 1:
+            return means, np.zeros((k, N_WIND, N_WIND))
+        zs = z[:, N_WIND:].reshape(k, self._n_p - 1, N_WIND)
+        return means, np.einsum("tji,tjk->tik", zs, zs)
 
     def estimate(self) -> WindEstimate:
         """Wind mean and covariance of the current state (no state change)."""

@@ -52,6 +52,8 @@ class Segment:
     psi_s: float
     X0_ned_m: np.ndarray
     R_ned_from_track: np.ndarray
+    cos_psi: float = 1.0  # cos(psi_s), sin(psi_s): R_ned_from_track's entries, as floats
+    sin_psi: float = 0.0
 
 
 def envelope_violation(
@@ -73,20 +75,35 @@ def envelope_violation(
 
 
 def start_segment(t_s: float, psi: float, X_ned: np.ndarray) -> Segment:
-    return Segment(t_s, psi, np.array(X_ned, dtype=float), R_ned_from_track(psi))
+    R = R_ned_from_track(psi)
+    return Segment(t_s, psi, np.array(X_ned, dtype=float), R, float(R[0, 0]), float(R[1, 0]))
+
+
+def heading_residual_rates(dpsi: float, v_mps: float) -> tuple[float, float]:
+    """Track-frame velocity the linear model leaves out when the heading is off psi_s (m/s).
+
+    The aircraft moves at V along its heading, i.e. V [cos dpsi, sin dpsi] in the track frame;
+    the model (linear about psi_s, Eq. (17)) has V [1, dpsi]. The difference,
+    V [cos dpsi - 1, sin dpsi - dpsi] ~ V [-dpsi^2 / 2, -dpsi^3 / 6], integrated over the
+    segment, is what Delta X_T holds beyond the model: uncorrected, the along-track part reads
+    as a headwind of V dpsi^2 / 2 (0.3 m/s at dpsi = 10 deg, V = 20 m/s).
+    """
+    return v_mps * (math.cos(dpsi) - 1.0), v_mps * (math.sin(dpsi) - dpsi)
 
 
 def measurement_perturbation(
-    seg: Segment, t_s: float, X_ned: np.ndarray, phi: float, theta: float, psi: float,
-    pqr: tuple[float, float, float], theta_trim: float, v_trim: float, out: np.ndarray,
-) -> np.ndarray:  # fmt: skip
-    """Delta y = [Delta X_T (3), Delta phi, Delta theta, Delta psi, p, q, r] into `out` (9)."""
-    R = seg.R_ned_from_track
-    d = np.asarray(X_ned) - seg.X0_ned_m
-    out[0:3] = R.T @ d
-    out[0] -= v_trim * (t_s - seg.t0_s)
-    out[3] = phi
-    out[4] = theta - theta_trim
-    out[5] = wrap_pi(psi - seg.psi_s)
-    out[6], out[7], out[8] = pqr
-    return out
+    seg: Segment, t_s: float, x_m: float, y_m: float, z_m: float, phi: float, theta: float, psi: float,
+    pqr: tuple[float, float, float], theta_trim: float, v_trim: float,
+) -> list[float]:  # fmt: skip
+    """Delta y = [Delta X_T (3), Delta phi, Delta theta, Delta psi, p, q, r] (9 floats).
+
+    Delta X_T = R_z(psi_s)^T (X - X_0) - [V_trim (t - t_0), 0, 0], on floats (R_z^T: rows
+    [c, s, 0], [-s, c, 0], [0, 0, 1]).
+    """
+    x0, y0, z0 = seg.X0_ned_m.tolist()
+    dn, de = x_m - x0, y_m - y0
+    c, s = seg.cos_psi, seg.sin_psi
+    return [
+        c * dn + s * de - v_trim * (t_s - seg.t0_s), c * de - s * dn, z_m - z0,
+        phi, theta - theta_trim, wrap_pi(psi - seg.psi_s), pqr[0], pqr[1], pqr[2],
+    ]  # fmt: skip

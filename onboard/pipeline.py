@@ -54,6 +54,7 @@ from typing import Any, Protocol, TextIO, runtime_checkable
 
 from onboard.errors import OnboardError
 from onboard.estimator import Estimator
+from onboard.mavlink.columns import ColumnBatch
 from onboard.records import (
     Attitude,
     AttitudeQuaternion,
@@ -341,6 +342,9 @@ class PipelineConfig:
     intake_batches: int = 256
     sink_rows: int = 1024
     replay_batch: int = 256
+    # a tlog replay takes the log's clean stretches as columns (onboard.mavlink.columns): the
+    # same rows, several times faster; False: record by record (tests compare the two)
+    replay_columns: bool = True
     rate_window_s: float = 5.0
     status_interval_s: float = 0.0
 
@@ -382,7 +386,7 @@ class Pipeline:
         self.queued = [QueuedSink(s, maxsize=self.cfg.sink_rows, name=_sink_name(s))
                        for s in queued_sinks]
         self._status_stream = status_stream if status_stream is not None else sys.stderr
-        self._q: asyncio.Queue[list[Received] | ReplayBatch | None] | None = None
+        self._q: asyncio.Queue[list[Received] | ReplayBatch | ColumnBatch | None] | None = None
         self.rows_written = 0
         self.rows_valid = 0
         self.records_in = 0
@@ -396,7 +400,7 @@ class Pipeline:
         self.last_row: EstimateRow | None = None
 
     # -- intake ------------------------------------------------------------------------
-    def _queue(self) -> asyncio.Queue[list[Received] | ReplayBatch | None]:
+    def _queue(self) -> asyncio.Queue[list[Received] | ReplayBatch | ColumnBatch | None]:
         if self._q is None:
             self._q = asyncio.Queue(maxsize=self.cfg.intake_batches)
         return self._q
@@ -432,6 +436,17 @@ class Pipeline:
             batch = await q.get()
             if batch is None:
                 return
+            if type(batch) is ColumnBatch:  # a tlog replay's clean stretch, as columns
+                self.records_in += len(batch) + batch.skipped
+                est.counters.records += batch.skipped
+                if meter:
+                    for kind, times in batch.rate_times.items():
+                        rates.note_many(kind, times)
+                if est.feed_columns(batch, self._emit_many) is None:  # (it cannot: the records one by one)
+                    for item in batch.records():
+                        for row in feed(item):
+                            emit(row)
+                continue
             if type(batch) is ReplayBatch:  # a tlog replay: rates come with the batch
                 items = batch.items
                 self.records_in += len(items) + batch.skipped
@@ -467,6 +482,27 @@ class Pipeline:
         if row.valid:
             self.rows_valid += 1
         self.last_row = row
+
+    def _emit_many(self, rows: list[EstimateRow]) -> None:
+        """_emit of each row; a file sink with ``write_many`` gets them in one call."""
+        if not rows:
+            return
+        for s in self.file_sinks:
+            many = getattr(s, "write_many", None)
+            try:
+                if many is not None:
+                    many(rows)
+                else:
+                    for row in rows:
+                        s.write(row)
+            except (OSError, ValueError) as exc:
+                raise OutputError(f"cannot write output ({_sink_name(s)}): {_one_line(exc)}") from None
+        for qs in self.queued:
+            for row in rows:
+                qs.write(row)
+        self.rows_written += len(rows)
+        self.rows_valid += sum(1 for r in rows if r.valid)
+        self.last_row = rows[-1]
 
     def close_sinks(self) -> list[str]:
         """Close every sink (idempotent); returns one-line errors (file sinks first)."""
@@ -519,7 +555,7 @@ class Pipeline:
         batch: list[Received] = []
         batches = getattr(records, "replay_batches", None)
         if batches is not None:  # a tlog: batches with their rates, count-only records not built
-            for b in batches(n, COUNT_ONLY_MESSAGES):
+            for b in batches(n, COUNT_ONLY_MESSAGES, columns=self.cfg.replay_columns):
                 if not await self._put_or_stop(b, stop, consumer):
                     return
             return
@@ -540,7 +576,7 @@ class Pipeline:
         if batch and not stop.event.is_set():
             await self._put_or_stop(batch, stop, consumer)
 
-    async def _put_or_stop(self, batch: list[Received] | ReplayBatch, stop: _StopRequest,
+    async def _put_or_stop(self, batch: list[Received] | ReplayBatch | ColumnBatch, stop: _StopRequest,
                            consumer: asyncio.Task[None]) -> bool:
         if stop.event.is_set():
             return False

@@ -70,19 +70,26 @@ class StreamHealth:
         """A sample at time t (s), dt after the previous one (None for the first)."""
         if self.t_first is None:
             self.t_first = t
-        self.times.append(t)
+        times = self.times
+        times.append(t)
         w = self.w
-        _trim(self.times, t - w)
+        t_min = t - w
+        while times[0] <= t_min:  # (_trim, in line: t itself is never trimmed)
+            times.popleft()
         if self.dropped:
-            _trim(self.dropped, t - w)
+            _trim(self.dropped, t_min)
         if t - self.t_first >= w:
-            rate = len(self.times) / w
-            if self.baseline_hz is None:
-                self.baseline_hz = rate
+            rate = len(times) / w
+            base = self.baseline_hz
+            if base is None:
+                self.baseline_hz = base = rate
             elif dt is not None:
-                self.baseline_hz += min(1.0, dt / self.cfg.baseline_tau_s) * (rate - self.baseline_hz)
-            if self.expected_hz is None:
-                self.w = self.window_s()
+                cfg = self.cfg
+                self.baseline_hz = base = base + min(1.0, dt / cfg.baseline_tau_s) * (rate - base)
+            if self.expected_hz is None:  # window_s(), in line
+                cfg = self.cfg
+                w = cfg.rate_window_s
+                self.w = max(w, cfg.window_periods / base) if base else w
 
     def dropped_at(self, t_newest: float) -> None:
         """A duplicate or reordered sample arrived while the newest was at t_newest (s)."""

@@ -62,8 +62,10 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as _mav
 
+from onboard.mavlink.vectorized import struct_dtype
 from onboard.records import (
     ActuatorOutputs,
     Attitude,
@@ -573,7 +575,10 @@ class _Fast:
     """How the fast path handles one message id: unpack, pick the fields, convert (or only
     count it: ``convert`` None for a message this runtime does not use)."""
 
-    __slots__ = ("check", "convert", "crc_extra_rev", "msgid", "name", "pick", "size", "timed", "unpacker")
+    __slots__ = (
+        "check", "convert", "crc_extra_rev", "dtype", "msgid", "name", "pick", "pick_index", "size", "timed",
+        "unpacker",
+    )  # fmt: skip
 
     def __init__(self, msgid: int) -> None:
         t = _mav.mavlink_map[msgid]
@@ -587,6 +592,8 @@ class _Fast:
         self.check: Callable[[Any], int] | None = None
         self.timed = 0
         self.pick: Callable[[tuple[Any, ...]], tuple[Any, ...]] = tuple
+        self.pick_index: tuple[int, ...] = ()  # what pick takes from the unpacked tuple
+        self.dtype: np.dtype[np.void] | None = None  # the payload's numpy dtype (onboard.columnar)
         if spec is not None:
             names, self.convert, self.check, self.timed = spec
             if self.check is not None and self.timed != 1:
@@ -601,6 +608,8 @@ class _Fast:
                     raise AssertionError(f"{t.msgname}.{name}: arrays are not handled by the fast path")
                 index.append(sum(lengths[:w]))
             self.pick = operator.itemgetter(*index)
+            self.pick_index = tuple(index)
+            self.dtype = struct_dtype(t.unpacker.format)
 
 
 # Message ids the fast path takes: those above, and the dialect's messages this runtime does
@@ -1036,6 +1045,25 @@ class Decoder:
             return False
         self._accept(msg, msgid, frame, offset, out)
         return True
+
+    def _record_of_verified(self, frame: bytes) -> Record | None:
+        """The record :meth:`_decode_verified` makes of an unsigned frame whose CRC verified,
+        without any bookkeeping (onboard.mavlink.columns); None where it would make none."""
+        msgid = _msgid_of(frame)
+        try:
+            layout = _LAYOUTS.get(msgid)
+            if layout is None and msgid in _LAYOUT_IDS:
+                layout = _LAYOUTS[msgid] = _Layout(_mav.mavlink_map[msgid])
+            if layout is not None:
+                msg = layout.fields(bytearray(frame), False)
+            elif msgid in _CONVERTERS:
+                msg = self._mav.decode(bytearray(frame))
+            else:
+                return None
+            convert = _CONVERTERS.get(msgid)
+            return None if convert is None or msg is None else convert(msg)
+        except Exception:  # rejected (_Reject) or undecodable: the per-record path counts it
+            return None
 
     def _signature_ok(self, frame: bytearray, signed: bool) -> bool:
         c = self._counters

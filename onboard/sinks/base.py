@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, TextIO, runtime_checkable
@@ -166,6 +166,63 @@ class EstimateRow:
             parametric=False,
             **optional,
         )
+
+
+def step_row(
+    time_s: float, wind_ned_mps: NDArray[np.float64], cov_ned: NDArray[np.float64], parametric: bool,
+    position_ned_m: NDArray[np.float64], time_usec: int,
+) -> EstimateRow:  # fmt: skip
+    """The valid row ``EstimateRow.handed_over`` makes of the estimator's own fresh float64
+    arrays (wind (3,), covariance (3, 3), position (3,), shapes by construction): made
+    read-only where they are, the variance a read-only view of the covariance's diagonal.
+    Checked as handed_over checks a valid row (finite wind)."""
+    if not _isfinite(sum(wind_ned_mps.tolist())) and not all(map(_isfinite, wind_ned_mps.tolist())):
+        raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
+    wind_ned_mps.setflags(write=False)
+    cov_ned.setflags(write=False)
+    position_ned_m.setflags(write=False)
+    row = _new(EstimateRow)
+    row.__dict__.update(
+        time_s=time_s, valid=True, wind_ned_mps=wind_ned_mps, var_ned_m2ps2=cov_ned.diagonal(),
+        cov_ned=cov_ned, reason="", parametric=parametric, position_ned_m=position_ned_m,
+        time_usec=time_usec, alt_msl_m=None,
+    )  # fmt: skip
+    return row
+
+
+def step_rows(
+    times_s: Sequence[float], winds: NDArray[np.float64], covs: NDArray[np.float64], parametric: bool,
+    positions: NDArray[np.float64], times_usec: Sequence[int],
+) -> list[EstimateRow]:  # fmt: skip
+    """:func:`step_row` of each of k steps, from the estimator's fresh (k, 3), (k, 3, 3) and
+    (k, 3) arrays: the rows hold read-only views of them (the blocks are made read-only)."""
+    if not bool(np.isfinite(winds).all()):
+        raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
+    for a in (winds, covs, positions):
+        a.setflags(write=False)
+    rows = []
+    new = _new
+    for t, w, c, x, tu in zip(times_s, winds, covs, positions, times_usec, strict=True):
+        row = new(EstimateRow)
+        row.__dict__.update(
+            time_s=t, valid=True, wind_ned_mps=w, var_ned_m2ps2=c.diagonal(), cov_ned=c, reason="",
+            parametric=parametric, position_ned_m=x, time_usec=tu, alt_msl_m=None,
+        )  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def invalid_step_row(time_s: float, reason: str, parametric: bool, time_usec: int) -> EstimateRow:
+    """The invalid row ``EstimateRow.handed_over`` makes with the shared read-only NaN arrays
+    (no position): a one-line, non-empty reason is checked."""
+    if not reason or "\n" in reason or "\r" in reason:
+        raise ValueError("an invalid EstimateRow needs a one-line reason")
+    row = _new(EstimateRow)
+    row.__dict__.update(
+        time_s=time_s, valid=False, wind_ned_mps=_NAN3_RO, var_ned_m2ps2=_NAN3_RO, cov_ned=NAN33_RO,
+        reason=reason, parametric=parametric, position_ned_m=None, time_usec=time_usec, alt_msl_m=None,
+    )  # fmt: skip
+    return row
 
 
 @runtime_checkable

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Sequence
 from typing import TextIO
 
 from onboard.sinks.base import EstimateRow, flush_stream, fmt_float, open_text_destination
@@ -37,6 +38,25 @@ def csv_fields(row: EstimateRow) -> list[str]:
     ]  # fmt: skip
 
 
+_NAN6 = ",".join(["nan"] * 6)
+
+
+def csv_line(row: EstimateRow) -> str:
+    """``csv.writer``'s line (``lineterminator="\\n"``) of :func:`csv_fields`, formatted directly:
+    the reason quoted as the writer's minimal quoting does (a comma, quote, CR or LF in it)."""
+    r = row.reason
+    if r and ("," in r or '"' in r or "\n" in r or "\r" in r):
+        r = '"' + r.replace('"', '""') + '"'
+    if row.valid:
+        w0, w1, w2 = row.wind_ned_mps.tolist()
+        v0, v1, v2 = row.var_ned_m2ps2.tolist()
+        return f"{float(row.time_s)!r},1,{w0!r},{w1!r},{w2!r},{v0!r},{v1!r},{v2!r},{r}\n"
+    w = row.wind_ned_mps.tolist() + row.var_ned_m2ps2.tolist()
+    if all(x != x for x in w):  # NaN everywhere (an invalid row's usual content)
+        return f"{float(row.time_s)!r},0,{_NAN6},{r}\n"
+    return f"{float(row.time_s)!r},0,{','.join(map(repr, w))},{r}\n"
+
+
 class CsvSink:
     """Writes rows to a path, an open text stream, or stdout (``None`` / ``"-"``)."""
 
@@ -57,10 +77,20 @@ class CsvSink:
     def write(self, row: EstimateRow) -> None:
         if self._closed:
             raise ValueError("CsvSink is closed")
-        self._writer.writerow(csv_fields(row))
+        self._stream.write(csv_line(row))  # (a line-buffered file writes it out at its newline)
         if self._flush_each:
             flush_stream(self._stream, self._fsync)
         self.rows_written += 1
+
+    def write_many(self, rows: Sequence[EstimateRow]) -> None:
+        """write() of each row, in one write (and flush) of their lines: rows a replay has
+        computed together are out together, none is held back."""
+        if self._closed:
+            raise ValueError("CsvSink is closed")
+        self._stream.write("".join(map(csv_line, rows)))
+        if self._flush_each:
+            flush_stream(self._stream, self._fsync)
+        self.rows_written += len(rows)
 
     def close(self) -> None:
         if self._closed:

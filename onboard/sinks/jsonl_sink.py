@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from typing import Any, TextIO
 
 import numpy as np
@@ -79,6 +80,16 @@ class JsonlSink:
         self._stream.write(text + "\n")
         flush_stream(self._stream, self._fsync)
         self.rows_written += 1
+
+    def write_many(self, rows: Sequence[EstimateRow]) -> None:
+        """write() of each row, in one write (and flush) of their lines."""
+        if self._closed:
+            raise ValueError("JsonlSink is closed")
+        dumps = json.dumps
+        self._stream.write("".join(dumps(row_to_json_dict(r), allow_nan=False, separators=(",", ":")) + "\n"
+                                   for r in rows))  # fmt: skip
+        flush_stream(self._stream, self._fsync)
+        self.rows_written += len(rows)
 
     def close(self) -> None:
         if self._closed:

@@ -25,6 +25,7 @@ from collections.abc import Collection, Iterator
 from pathlib import Path
 
 from onboard.errors import LogError
+from onboard.mavlink.columns import ColumnBatch, decode_columns
 from onboard.mavlink.decode import (
     _CRC_EXTRA_REV,
     _MSG_NAMES,
@@ -44,6 +45,8 @@ _CHUNK = 1 << 20
 _MAGIC_RE = re.compile(b"[\xfd\xfe]")
 _MAGICS = (MAGIC_V1, MAGIC_V2)
 _ITER_BATCH = 64  # records per batch behind the record-by-record iterator
+_COLUMNS_CHUNKS = 2  # a columnar replay reads this many chunks at a time
+_COLUMNS_BACK_OFF = 16 * 1024  # bytes: the first back-off after a columnar miss (doubles)
 
 TLOG_COUNTER_KEYS: tuple[str, ...] = (
     "tlog_records",
@@ -80,23 +83,32 @@ class TlogReader:
         self._decoder = Decoder()
         self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
         for batch in self._batches(self._decoder, self._tlog, _ITER_BATCH):
+            assert isinstance(batch, list)
             yield from batch
 
-    def replay_batches(self, batch_size: int, count_only: Collection[str] = ()) -> Iterator[ReplayBatch]:
+    def replay_batches(
+        self, batch_size: int, count_only: Collection[str] = (), columns: bool = False
+    ) -> Iterator[ReplayBatch | ColumnBatch]:
         """The records in batches of about ``batch_size``, for a replay that meters rates.
 
         The records of the messages named in ``count_only`` are decoded and checked as usual
         (and counted in ``counters``/``msg_counts``) but not built: a batch only counts them
         (``skipped``). Each batch also carries the rate-meter time of each of its records,
         skipped or not (:class:`~onboard.records.ReplayBatch`). Iterating the batches' items
-        gives what iterating the reader gives, less the skipped records.
+        gives what iterating the reader gives, less the skipped records. With ``columns``, the
+        clean stretches of the log come as :class:`~onboard.mavlink.columns.ColumnBatch`
+        instead (``records()`` gives their items), each with its own skipped count and rate times.
         """
         self._decoder = decoder = Decoder()
         self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
         names = {n: i for i, n in _MSG_NAMES.items()}
         decoder.count_only = frozenset(names[k] for k in count_only if k in names)
         decoder.rate_times = {}
-        for items in self._batches(decoder, self._tlog, max(1, int(batch_size))):
+        for items in self._batches(decoder, self._tlog, max(1, int(batch_size)), columns=columns):
+            if isinstance(items, ColumnBatch):  # (its own skipped count and rate times)
+                decoder.skipped_records = 0
+                yield items
+                continue
             batch = ReplayBatch(items, decoder.skipped_records, decoder.rate_times)
             decoder.skipped_records = 0
             decoder.rate_times = {}
@@ -111,15 +123,20 @@ class TlogReader:
         return scratch.counters["frames_ok"] > 0
 
     def _batches(
-        self, decoder: Decoder, counts: dict[str, int], batch_size: int, stop_early: bool = False
-    ) -> Iterator[list[Received]]:
+        self, decoder: Decoder, counts: dict[str, int], batch_size: int, stop_early: bool = False,
+        columns: bool = False,
+    ) -> Iterator[list[Received] | ColumnBatch]:
         """The records, in lists of at least ``batch_size`` (the last one may be shorter); with
-        ``stop_early``, stop at the first verified frame (its records are yielded)."""
+        ``stop_early``, stop at the first verified frame (its records are yielded); with
+        ``columns``, the clean stretches as ColumnBatch (same records, in log order)."""
         buf = bytearray()
         pos = 0
         skipped = 0  # bytes skipped since the last good record
         last_ts: int | None = None
         out: list[Received] = []
+        base = 0  # file offset of buf[0]
+        retry_columns = 0  # file offset before which decode_columns finds no clean stretch
+        back_off = _COLUMNS_BACK_OFF
         crc_hqx = binascii.crc_hqx
         unpack_ts = _TS.unpack_from
         extras = _CRC_EXTRA_REV
@@ -130,7 +147,8 @@ class TlogReader:
         with f:
             eof = False
             while not eof:
-                chunk = f.read(self._chunk_size)
+                # (columns: bigger reads, the whole-array work per batch is amortized over more records)
+                chunk = f.read(self._chunk_size * (_COLUMNS_CHUNKS if columns else 1))
                 eof = not chunk
                 buf += chunk
                 n = len(buf)
@@ -140,6 +158,18 @@ class TlogReader:
                 revm = memoryview(rev)
                 while True:
                     if not skipped and not stop_early:  # the common case, many records at once
+                        if columns and pos + base >= retry_columns:  # clean stretches as columns
+                            pos, last_ts, cb, retry = decode_columns(decoder, buf, pos, last_ts, counts)
+                            # a file offset (buf moves); after a miss, back off exponentially: a log
+                            # with frequent faults is read record by record at little extra cost
+                            back_off = _COLUMNS_BACK_OFF if cb is not None else back_off * 2
+                            retry_columns = retry + base + (0 if cb is not None else back_off)
+                            if cb is not None:
+                                if out:
+                                    yield out
+                                    out = []
+                                yield cb
+                                continue
                         pos, last_ts = decoder.feed_tlog(buf, rev, pos, last_ts, counts, out, batch_size)
                         if len(out) >= batch_size:
                             yield out
@@ -223,6 +253,7 @@ class TlogReader:
                 del revm
                 if pos:
                     del buf[:pos]
+                    base += pos
                     pos = 0
             if buf:
                 counts["tlog_truncated_tail"] += 1

@@ -141,7 +141,9 @@ def test_shipped_gain_default(tmp_path: Path, gain: GainFile) -> None:
 def test_replay_csv_equals_direct_estimator(tmp_path: Path, nominal_gain_path: Path,
                                             gain: GainFile) -> None:
     """CSV from the CLI = the estimator's rows; JSONL too; --out - goes to stdout with the
-    summary on stderr; the summary JSON counts match."""
+    summary on stderr; the summary JSON counts match. (The CLI takes the tlog's clean stretches
+    as columns, whose filter steps are batched: equal to rounding, 1e-12 here on winds of a
+    few m/s; the issue's "same estimates" is 1e-9. Times, validity and reasons: exactly.)"""
     log = tmp_path / "f.tlog"
     make_flight(gain, 8.0).write_tlog(log)
     ref = direct_rows(gain, log)
@@ -155,8 +157,8 @@ def test_replay_csv_equals_direct_estimator(tmp_path: Path, nominal_gain_path: P
     for row, rr in zip(rows, ref):
         assert (row["valid"] == "1") == rr.valid and row["reason"] == rr.reason
         assert _close(row["time_s"], repr(rr.time_s), 0.0)
-        assert _close(row["wind_n"], repr(float(rr.wind_ned_mps[0])), 0.0)
-        assert _close(row["var_e"], repr(float(rr.var_ned_m2ps2[1])), 0.0)
+        assert _close(row["wind_n"], repr(float(rr.wind_ned_mps[0])), 1e-12)
+        assert _close(row["var_e"], repr(float(rr.var_ned_m2ps2[1])), 1e-12)
     assert len(js.read_text().splitlines()) == len(ref)
     s = json.loads(summ.read_text())
     assert s["rows_written"] == len(ref) and s["rows_valid"] == sum(r.valid for r in ref)

@@ -272,7 +272,9 @@ async def _wait_until(cond: Any, timeout_s: float) -> bool:
 
 # ---------------------------------------------------------------------------- replay
 def test_replay_pipeline_equals_direct_estimator(gain: GainFile, tmp_path: Path) -> None:
-    """Replay through queue + sinks = the same records fed to Estimator directly (exactly)."""
+    """Replay through queue + sinks = the same records fed to Estimator directly (to rounding,
+    1e-12: a tlog replay takes clean stretches as columns and batches their filter steps;
+    times, validity and reasons exactly)."""
     tlog = tmp_path / "f.tlog"
     make_flight(gain, 12.0).write_tlog(tlog)
     ref = direct_rows(gain, tlog)
@@ -281,8 +283,8 @@ def test_replay_pipeline_equals_direct_estimator(gain: GainFile, tmp_path: Path)
     pipe = Pipeline(Estimator(gain), file_sinks=[sink], queued_sinks=[queued],
                     cfg=PipelineConfig(intake_batches=2, replay_batch=7))
     summary = asyncio.run(pipe.run_replay(read_tlog(tlog)))
-    assert_same_rows(sink.rows, ref, tol=0.0)
-    assert_same_rows(queued.rows, ref, tol=0.0)  # the queued sink was not slow: nothing dropped
+    assert_same_rows(sink.rows, ref, tol=1e-12)
+    assert_same_rows(queued.rows, ref, tol=1e-12)  # the queued sink was not slow: nothing dropped
     assert sink.closed and queued.closed
     assert summary["rows_written"] == len(ref)
     assert summary["rows_valid"] == sum(r.valid for r in ref)
@@ -633,14 +635,15 @@ def test_serial_missing_device_is_a_connection_error() -> None:
 
 # ---------------------------------------------------------------------------- JSONL end to end
 def test_replay_jsonl_file_sink_round_trip(gain: GainFile, tmp_path: Path) -> None:
-    """The JSONL file written by the pipeline parses back to the estimator's rows."""
+    """The JSONL file written by the pipeline parses back to the estimator's rows (to rounding:
+    see test_replay_pipeline_equals_direct_estimator)."""
     tlog = tmp_path / "f.tlog"
     make_flight(gain, 6.0).write_tlog(tlog)
     ref = direct_rows(gain, tlog)
     out = tmp_path / "e.jsonl"
     asyncio.run(Pipeline(Estimator(gain), [JsonlSink(out)]).run_replay(read_tlog(tlog)))
     back = [parse_jsonl_line(line) for line in out.read_text().splitlines()]
-    assert_same_rows(back, ref, tol=0.0)
+    assert_same_rows(back, ref, tol=1e-12)
 
 
 def _iter_frames(fl: Flight) -> Iterator[bytes]:

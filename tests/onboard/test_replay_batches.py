@@ -23,7 +23,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from onboard.cli import load_gain
 from onboard.estimator import Estimator
 from onboard.mavlink.decode import _FAST_FIELDS, _MSG_NAMES, Decoder, frame_crc_ok
-from onboard.pipeline import COUNT_ONLY_MESSAGES, Pipeline, RateMeter, record_kind, record_time_s
+from onboard.pipeline import (
+    COUNT_ONLY_MESSAGES,
+    Pipeline,
+    PipelineConfig,
+    RateMeter,
+    record_kind,
+    record_time_s,
+)
 from onboard.records import Received
 from onboard.sinks.base import EstimateRow
 from onboard.sources.tlog import read_tlog
@@ -201,7 +208,8 @@ def test_batched_replay_equals_a_record_by_record_replay(tmp_path: Path, gain_na
     """The pipeline's tlog replay (batches, count-only records not built) = the pipeline fed
     every record one by one (a plain iterator): same rows, bit for bit, and the same summary
     (records, estimator counters, rates) -- so feeding the count-only records to the
-    estimator changes nothing but its record count."""
+    estimator changes nothing but its record count. (Record by record: the columnar replay is
+    compared with it in test_replay_columns.py.)"""
     from onboard.cli import shipped_gain_path
 
     gain = load_gain(None if gain_name is None else str(shipped_gain_path(gain_name)))
@@ -209,7 +217,7 @@ def test_batched_replay_equals_a_record_by_record_replay(tmp_path: Path, gain_na
     runs = []
     for source in (read_tlog(log), iter(list(read_tlog(log)))):
         sink = _ListSink()
-        pipe = Pipeline(Estimator(gain), [sink])
+        pipe = Pipeline(Estimator(gain), [sink], cfg=PipelineConfig(replay_columns=False))
         summary = asyncio.run(pipe.run_replay(source))
         summary.pop("elapsed_s")
         runs.append((sink.rows, summary))

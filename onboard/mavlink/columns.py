@@ -1,0 +1,573 @@
+"""Columnar decoding of tlog records: the replay's fast path, for the clean stretches of a log.
+
+A tlog replay is decode-bound in Python: building one record object per frame costs more than
+the frame's whole share of the filter. :func:`decode_columns` takes the longest run of *clean*
+records from a position of the tlog reader's buffer (at most ``max_frames``) and returns them
+as columns (:class:`ColumnBatch`), never building a per-frame object:
+
+1. framing: each record's 8-byte big-endian receive time and frame (MAVLink2 without
+   incompatibility flags, or MAVLink1), of a message id of the dialect, whole in the buffer;
+2. per (start marker, message id, length), all at once (:mod:`onboard.mavlink.vectorized`):
+   the CRC (with the message's CRC_EXTRA), the payload unpacked (zero-padded when trimmed),
+   and the range checks of the record converters (``_fast_*`` in decode.py: the same limits;
+   NaN fails every comparison);
+3. the run ends before the first record that is not clean: a CRC that fails, a value a
+   converter would reject, a sequence number that is not the sender's next one (the
+   per-record path counts lost / duplicate / reordered frames), a timed message outside
+   the hot set, or bytes that do not frame. The caller leaves that record to the
+   per-record paths (``Decoder.feed_tlog`` and the tlog reader's general path), which count it.
+
+Everything else is what the per-record path does to the decoder: counters, message counts,
+sequence trackers, latest boot times per sender (SERVO_OUTPUT_RAW's uint32 time is unwrapped
+against them), receive-time bookkeeping, count-only messages, rate times. Messages outside
+the hot set (HEARTBEAT, COMMAND_ACK, ...) are decoded one by one as the general path decodes
+them. ``ColumnBatch.records()`` builds the records the per-record path would have returned,
+in log order (for an estimator that cannot take the columns): equality in
+tests/onboard/test_decode_columns.py.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from onboard.mavlink.vectorized import crc_many
+from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, VfrHud
+
+if TYPE_CHECKING:
+    from onboard.mavlink.decode import Decoder
+
+# Kinds of a ColumnBatch's records (``order``): the four streams, VFR_HUD, others (``extra``).
+K_ATTITUDE, K_POSITION, K_ACTUATORS, K_RATES, K_VFR, K_EXTRA = range(6)
+_TS_LEN = 8
+_MAGIC_V1, _MAGIC_V2 = 0xFE, 0xFD
+_HEADER_V1, _HEADER_V2 = 6, 10
+COLUMN_FRAMES = 65536  # records framed per call (at most: the reader's buffer ends first)
+COLUMN_MIN = 256  # fewer: the per-record path is as fast
+_MAX_WINDOW = 1 << 18  # bytes framed at once by _frame
+
+
+@dataclass(eq=False)
+class StreamColumns:
+    """One kind's records of a batch, as lists (Python numbers, as the record fields)."""
+
+    t_us: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, np.int64))  # time_boot_us
+    # the record's other fields, one column each, as float64 (exact for the float32 and integer
+    # payload fields); actuators: the outputs, and their port in `port`
+    vals: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 0)))
+    port: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, np.int64))
+    # receive times (s) and (sysid, compid, seq) rows, as arrays: only a fallback builds records
+    recv_s: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
+    header: NDArray[np.int64] = field(default_factory=lambda: np.empty((0, 3), dtype=np.int64))
+
+
+@dataclass(eq=False)
+class ColumnBatch:
+    """Clean tlog records as columns (see the module docstring).
+
+    ``order``: (kind, index within the kind) of every record in log order; ``cols``: the
+    columns of each kind K_ATTITUDE..K_VFR (vals: Attitude roll, pitch, yaw, p, q, r;
+    PositionNed x..vz; ActuatorOutputs outputs (tuples), port; BodyRates p, q, r;
+    VfrHud airspeed, groundspeed, heading, throttle, alt, climb); ``extra``: the other
+    records, built; ``skipped``/``rate_times`` as in :class:`~onboard.records.ReplayBatch`.
+    """
+
+    order: list[tuple[int, int]]
+    cols: tuple[StreamColumns, ...]
+    extra: list[Received]
+    skipped: int = 0
+    rate_times: dict[str, list[float]] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def record(self, kind: int, j: int) -> Received:
+        """The Received the per-record path returns for record j of a kind."""
+        if kind == K_EXTRA:
+            return self.extra[j]
+        c = self.cols[kind]
+        sysid, compid, seq = c.header[j].tolist()
+        return Received(self.sample(kind, j), sysid, compid, seq, float(c.recv_s[j]))
+
+    def sample(self, kind: int, j: int) -> Any:
+        """The record (without its Received) of record j of a kind other than K_EXTRA."""
+        c = self.cols[kind]
+        v = c.vals[j].tolist()  # Python floats, as the per-record converters give them
+        if kind == K_ATTITUDE:
+            rec: Any = Attitude(int(c.t_us[j]), *v)
+        elif kind == K_POSITION:
+            rec = PositionNed(int(c.t_us[j]), *v)
+        elif kind == K_ACTUATORS:
+            rec = ActuatorOutputs(int(c.t_us[j]), tuple(v), False, int(c.port[j]), "SERVO_OUTPUT_RAW")
+        elif kind == K_RATES:
+            rec = BodyRates(int(c.t_us[j]), v[0], v[1], v[2], "HIGHRES_IMU")
+        else:
+            rec = VfrHud(v[0], v[1], v[2], v[3], v[4], v[5], None)
+        return rec
+
+    def records(self) -> list[Received]:
+        """Every record, built, in log order (what the per-record path returns)."""
+        return [self.record(k, j) for k, j in self.order]
+
+
+# -- the hot messages: fields, checks (as decode.py's _fast_* converters), record kind ------
+def _in(a: NDArray[Any], lim: float) -> NDArray[np.bool_]:
+    return (-lim <= a) & (a <= lim)  # False for NaN and beyond ±lim, as `-L <= v <= L`
+
+
+@dataclass(frozen=True)
+class _Hot:
+    kind: int  # K_* of its records, or -1: only checked and counted (count-only messages)
+    ok: Callable[[list[NDArray[Any]]], NDArray[np.bool_]]  # accepted rows, from the picked fields
+
+
+def _hot_table() -> dict[int, _Hot]:
+    from onboard.mavlink import decode as d
+
+    ang, pit, rate, pos, spd = (
+        d.MAX_ANGLE_RAD,
+        d.MAX_PITCH_RAD,
+        d.MAX_RATE_RADPS,
+        d.MAX_POS_M,
+        d.MAX_SPEED_MPS,
+    )
+    qlim = 1.0 + d.QUAT_NORM_TOL
+    m = d._mav
+
+    def attitude(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        _, roll, pitch, yaw, p, q, r = f
+        return _in(roll, ang) & _in(yaw, ang) & _in(pitch, pit) & _in(p, rate) & _in(q, rate) & _in(r, rate)
+
+    def attitude_q(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        _, q1, q2, q3, q4, p, q, r = f
+        q1, q2, q3, q4 = (x.astype(np.float64) for x in (q1, q2, q3, q4))
+        norm = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4)
+        return (
+            _in(q1, qlim)
+            & _in(q2, qlim)
+            & _in(q3, qlim)
+            & _in(q4, qlim)
+            & (np.abs(norm - 1.0) <= d.QUAT_NORM_TOL)
+            & _in(p, rate)
+            & _in(q, rate)
+            & _in(r, rate)
+        )
+
+    def highres(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        tu, p, q, r, updated = f
+        bits = d._HIGHRES_GYRO_BITS
+        return (
+            ((updated & bits) == bits)
+            & _in(p, rate)
+            & _in(q, rate)
+            & _in(r, rate)
+            & (tu < d._UNIX_TIME_MIN_US)
+        )
+
+    def position(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        _, x, y, z, vx, vy, vz = f
+        return _in(x, pos) & _in(y, pos) & _in(z, pos) & _in(vx, spd) & _in(vy, spd) & _in(vz, spd)
+
+    def global_pos(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        lat, lon = f[1] * 1e-7, f[2] * 1e-7
+        return (np.abs(lat) <= 90.0) & (np.abs(lon) <= 180.0)
+
+    def servo(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        return np.asarray(f[0] < d._UNIX_TIME_MIN_US)
+
+    def vfr(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        air, ground, _, _, alt, climb = f
+        return _in(air, spd) & _in(ground, spd) & _in(climb, spd) & _in(alt, pos)
+
+    def always(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
+        return np.ones(f[0].shape, dtype=bool)
+
+    return {
+        m.MAVLINK_MSG_ID_ATTITUDE: _Hot(K_ATTITUDE, attitude),
+        m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _Hot(-1, attitude_q),
+        m.MAVLINK_MSG_ID_HIGHRES_IMU: _Hot(K_RATES, highres),
+        m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _Hot(K_POSITION, position),
+        m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _Hot(-1, global_pos),
+        m.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: _Hot(K_ACTUATORS, servo),
+        m.MAVLINK_MSG_ID_VFR_HUD: _Hot(K_VFR, vfr),
+        m.MAVLINK_MSG_ID_SYSTEM_TIME: _Hot(-1, always),
+    }
+
+
+_HOT: dict[int, _Hot] | None = None
+_KNOWN: NDArray[np.bool_] | None = None  # message ids of the dialect, as a lookup table
+
+
+def decode_columns(
+    dec: Decoder,
+    buf: bytearray,
+    pos: int,
+    last_ts: int | None,
+    counts: dict[str, int],
+    max_frames: int = COLUMN_FRAMES,
+) -> tuple[int, int | None, ColumnBatch | None, int]:
+    """The clean records from ``buf[pos]`` on, as columns, with the decoder (and the tlog
+    reader's ``counts``) updated as the per-record path updates them. Returns (position of
+    the next record, its predecessor's receive time µs, the batch or None when there are
+    fewer than COLUMN_MIN clean records here: nothing was taken then, and the position
+    before which the caller should not try again: the end of what was framed, so that a
+    log with frequent faults costs one framing pass, not one per fault)."""
+    global _HOT, _KNOWN
+    if _HOT is None:
+        _HOT = _hot_table()
+    if dec._buf or dec._key is not None:
+        return pos, last_ts, None, pos + 1
+    from onboard.mavlink import decode as d
+
+    if _KNOWN is None:
+        _KNOWN = np.zeros(max(d._MSG_NAMES) + 1, dtype=bool)
+        _KNOWN[list(d._MSG_NAMES)] = True
+    starts, ends, mids = _frame(buf, pos, max_frames, _KNOWN)
+    if len(starts) < COLUMN_MIN:
+        return pos, last_ts, None, (ends[-1] if ends else pos) + 1
+    view = np.frombuffer(buf, dtype=np.uint8)
+    try:
+        plan = _Plan(view, buf, starts, ends, mids, dec, _HOT)
+    finally:
+        del view  # (the reader resizes buf later: no export may outlive this call)
+    if plan.n_take < COLUMN_MIN:  # not clean near pos: the per-record paths take what was framed
+        return pos, last_ts, None, ends[-1] + 1
+    end, ts, batch = plan.commit(dec, counts, last_ts)
+    return end, ts, batch, end
+
+
+def _frame(
+    buf: bytearray, pos: int, max_frames: int, known: NDArray[np.bool_]
+) -> tuple[list[int], list[int], list[int]]:
+    """Record starts, frame ends and message ids of the whole, unsigned records from pos.
+
+    For every offset of a window of the buffer at once: where the record starting there would
+    end (a MAVLink2 frame without incompatibility flags, or a MAVLink1 frame; -1 for neither
+    or past the buffer); then the chain of records from pos is followed through that array,
+    window after window (the first one small: a log with frequent faults costs little)."""
+    n = len(buf)
+    starts: list[int] = []
+    ends: list[int] = []
+    p = pos
+    window = COLUMN_MIN * 64
+    view = np.frombuffer(buf, dtype=np.uint8)
+    try:
+        while len(starts) < max_frames:
+            lo = p + _TS_LEN
+            m = min(n - lo - 2, window)  # offsets whose frame's first three bytes are in buf
+            if m <= 0:
+                break
+            magic = view[lo : lo + m]
+            length = view[lo + 1 : lo + 1 + m].astype(np.int32)
+            flags = view[lo + 2 : lo + 2 + m]
+            off = np.arange(lo, lo + m, dtype=np.int32)
+            nxt = np.where(
+                (magic == _MAGIC_V2) & (flags == 0),
+                off + length + (_HEADER_V2 + 2),
+                np.where(magic == _MAGIC_V1, off + length + (_HEADER_V1 + 2), -1),
+            )
+            nxt = np.where(nxt > n, -1, nxt - p).astype(np.int32)  # relative to p (the window's first record)
+            chain = memoryview(nxt)  # type: ignore[arg-type]  # Python ints, fast
+            rel: list[int] = []
+            add = rel.append
+            i = 0
+            broken = True
+            for _ in range(max_frames - len(starts)):
+                j = chain[i]
+                if j < 0:
+                    break
+                add(i)
+                i = j
+                if i >= m:  # the next record starts past the window: on to the next one
+                    broken = False
+                    break
+            else:
+                broken = False  # (max_frames reached)
+            del chain
+            if rel:
+                starts.extend((np.asarray(rel) + p).tolist())
+                ends.extend((np.asarray([*rel[1:], int(nxt[rel[-1]])]) + p).tolist())
+            p += i
+            if broken or len(starts) >= max_frames:
+                break
+            window = min(window * 4, _MAX_WINDOW)  # (its temporaries: a few arrays of this many ints)
+        if not starts:
+            return [], [], []
+        fs = np.array(starts, dtype=np.intp) + _TS_LEN
+        v2 = view[fs] == _MAGIC_V2
+        top = n - 1  # (a MAVLink1 frame's bytes 7-9 may lie past the buffer: clamped, not used)
+        mid = np.where(
+            v2,
+            view[np.minimum(fs + 7, top)].astype(np.int64)
+            | (view[np.minimum(fs + 8, top)].astype(np.int64) << 8)
+            | (view[np.minimum(fs + 9, top)].astype(np.int64) << 16),
+            view[fs + 5].astype(np.int64),
+        )
+    finally:
+        del view
+    unknown = np.flatnonzero((mid >= known.size) | ~known[np.minimum(mid, known.size - 1)])
+    k = int(unknown[0]) if unknown.size else len(starts)
+    return starts[:k], ends[:k], mid[:k].tolist()
+
+
+class _Plan:
+    """The whole-array work of decode_columns (see the module docstring), then its commit."""
+
+    def __init__(
+        self,
+        view: NDArray[np.uint8],
+        buf: bytearray,
+        starts: list[int],
+        ends: list[int],
+        mids: list[int],
+        dec: Decoder,
+        hot: dict[int, _Hot],
+    ) -> None:
+        from onboard.mavlink import decode as d
+
+        self.starts, self.ends, self.mids = starts, ends, mids
+        n = len(starts)
+        st = np.array(starts, dtype=np.intp)
+        fs = st + _TS_LEN
+        flen = np.array(ends, dtype=np.intp) - fs
+        self.flen = flen
+        v2 = view[fs] == _MAGIC_V2
+        self.ts = view[st[:, None] + np.arange(_TS_LEN)].view(">u8").ravel().astype(np.uint64)
+        seq_off = np.where(v2, 4, 2)
+        self.seq = view[fs + seq_off].astype(np.int64)
+        self.sysid = view[fs + seq_off + 1].astype(np.int64)
+        self.compid = view[fs + seq_off + 2].astype(np.int64)
+        n_take = n
+        mid = np.array(mids, dtype=np.int64)
+        self.fields: dict[
+            int, tuple[NDArray[np.intp], list[NDArray[Any]]]
+        ] = {}  # msgid: (rows, picked fields)
+        self.rare: list[tuple[int, Any]] = []  # (row, record) of messages outside _FAST
+        key = (mid << 10 | flen) * 2 + v2
+        order = np.argsort(key, kind="stable")
+        bounds = np.flatnonzero(np.diff(key[order])) + 1
+        groups: dict[int, list[NDArray[np.intp]]] = {}
+        for idx in np.split(order, bounds):
+            i0 = int(idx[0])
+            length = int(flen[i0])
+            msgid = mids[i0]
+            f0 = fs[idx]
+            # the CRC span (after the marker, before the CRC), gathered with int32 indices
+            body = view[f0[:, None].astype(np.int32) + np.arange(1, length - 2, dtype=np.int32)]
+            stored = view[f0 + length - 2].astype(np.uint32) | (view[f0 + length - 1].astype(np.uint32) << 8)
+            bad = np.flatnonzero(crc_many(body, d._mav.mavlink_map[msgid].crc_extra) != stored)
+            if bad.size:
+                n_take = min(n_take, int(idx[bad[0]]))
+            fast = d._FAST.get(msgid)
+            if fast is None:  # HEARTBEAT, COMMAND_ACK, ...: one by one, as the general path
+                for i in idx.tolist():
+                    rec = dec._record_of_verified(bytes(buf[starts[i] + _TS_LEN : ends[i]]))
+                    if rec is None or getattr(rec, "time_boot_us", None) is not None:
+                        n_take = min(n_take, i)  # rejected, or timed (boot-time bookkeeping): per record
+                    self.rare.append((i, rec))
+                continue
+            if fast.convert is None:
+                continue  # verified and counted only
+            h = hot.get(msgid)
+            if h is None or fast.dtype is None:  # (every converted fast message is hot)
+                n_take = min(n_take, i0)
+                continue
+            head = _HEADER_V2 if v2[i0] else _HEADER_V1
+            plen = length - head - 2
+            size = fast.size
+            payload = body[:, head - 1 : head - 1 + min(plen, size)]
+            if plen < size:  # a trimmed MAVLink2 payload / MAVLink1 without extensions: zero-padded
+                payload = np.concatenate(
+                    [payload, np.zeros((payload.shape[0], size - plen), np.uint8)], axis=1
+                )
+            arr = np.ascontiguousarray(payload).view(fast.dtype).ravel()
+            picked = [arr[f"f{k}"] for k in fast.pick_index]
+            bad = np.flatnonzero(~h.ok(picked))
+            if bad.size:
+                n_take = min(n_take, int(idx[bad[0]]))
+            groups.setdefault(msgid, []).append(idx)
+            self.fields.setdefault(msgid, (np.empty(0, np.intp), []))
+            rows, cols = self.fields[msgid]
+            if not cols:
+                self.fields[msgid] = (idx, picked)
+            else:
+                self.fields[msgid] = (
+                    np.concatenate([rows, idx]),
+                    [np.concatenate([a, b]) for a, b in zip(cols, picked, strict=True)],
+                )
+        # sequence numbers: each sender's next one, continuing its tracker
+        sender = self.sysid << 8 | self.compid
+        for s in np.unique(sender).tolist():
+            rows = np.flatnonzero(sender == s)
+            seqs = self.seq[rows]
+            jumps = np.flatnonzero((seqs[1:] - seqs[:-1]) % 256 != 1)
+            if jumps.size:
+                n_take = min(n_take, int(rows[jumps[0] + 1]))
+            tracker = dec._seq.get((s >> 8, s & 0xFF))
+            if tracker is not None and not (
+                int(seqs[0]) == (tracker.last + 1) & 0xFF and not tracker.missing and not tracker.streak
+            ):
+                n_take = min(n_take, int(rows[0]))
+        self.n_take = n_take
+        self.dec_last_boot = dict(dec._last_boot_us)
+
+    def commit(
+        self, dec: Decoder, counts: dict[str, int], last_ts: int | None
+    ) -> tuple[int, int, ColumnBatch]:
+        """Take the first n_take records into the decoder and a batch."""
+        from onboard.mavlink import decode as d
+
+        n = self.n_take
+        ts = self.ts[:n]
+        recv = ts.astype(np.float64) * 1e-6  # ts * 1e-6, as the per-record path
+        c = dec._counters
+        c["bytes_in"] += int(self.flen[:n].sum())
+        c["frames_ok"] += n
+        counts["tlog_records"] += n
+        ts_int = ts.tolist()
+        prev = [ts_int[0] if last_ts is None else last_ts, *ts_int[:-1]]
+        counts["tlog_time_backwards"] += sum(1 for a, b in zip(ts_int, prev, strict=True) if a < b)
+        names = d._MSG_NAMES
+        mids = np.array(self.mids[:n], dtype=np.int64)
+        uniq, cnt = np.unique(mids, return_counts=True)
+        msg_counts = dec._msg_counts
+        for msgid, k in zip(uniq.tolist(), cnt.tolist(), strict=True):
+            name = names[msgid]
+            msg_counts[name] = msg_counts.get(name, 0) + k
+            fast = d._FAST.get(msgid)
+            if fast is not None and fast.convert is None:
+                c["unsupported_type"] += k
+        # sequence trackers: the last number of each sender (a new sender: a tracker at its first)
+        sender = (self.sysid[:n] << 8) | self.compid[:n]
+        for s in np.unique(sender).tolist():
+            rows = np.flatnonzero(sender == s)
+            k = (s >> 8, s & 0xFF)
+            if k not in dec._seq:
+                dec._seq[k] = d._SeqTracker(int(self.seq[rows[0]]))
+            dec._seq[k].last = int(self.seq[rows[-1]])
+        # receive-time bookkeeping: as after feed_tlog took these frames
+        dec._buf_start += int(self.flen[:n].sum())
+        dec._chunks.clear()
+        dec._chunks.append((dec._buf_start - int(self.flen[n - 1]), float(recv[n - 1])))
+        batch = self._batch(dec, n, recv, sender)
+        return self.ends[n - 1], ts_int[-1], batch
+
+    def _batch(
+        self, dec: Decoder, n: int, recv_np: NDArray[np.float64], sender: NDArray[np.int64]
+    ) -> ColumnBatch:
+        from onboard.mavlink import decode as d
+
+        count_only = dec.count_only
+        times: dict[str, list[float]] = {}
+        cols = tuple(StreamColumns() for _ in range(K_VFR + 1))
+        kind_of = np.full(n, -1, dtype=np.int64)  # K_* of each row, -1 none
+        index_of = np.zeros(n, dtype=np.int64)
+        skipped = 0
+        # boot times per sender, for SERVO_OUTPUT_RAW's unwrap: the timed rows (boot µs), in log order
+        boot_rows: list[NDArray[np.intp]] = []
+        boot_us: list[NDArray[np.int64]] = []
+        wrap = d._WRAP32_US
+        for msgid, (rows, picked) in self.fields.items():
+            fast = d._FAST[msgid]
+            if fast.timed == 1:
+                keep = rows < n
+                boot_rows.append(rows[keep])
+                mult = 1 if fast.name in ("HIGHRES_IMU",) else 1000  # time_usec, else time_boot_ms
+                t_field = picked[1] if fast.name == "SYSTEM_TIME" else picked[0]
+                boot_us.append(t_field[keep].astype(np.int64) * mult)
+        all_rows = np.concatenate(boot_rows) if boot_rows else np.empty(0, np.intp)
+        all_boot = np.concatenate(boot_us) if boot_us else np.empty(0, np.int64)
+        srt = np.argsort(all_rows, kind="stable")
+        all_rows, all_boot = all_rows[srt], all_boot[srt]
+        for msgid, (rows, picked) in self.fields.items():
+            keep = rows < n
+            rows = rows[keep]
+            if not rows.size:
+                continue
+            srt = np.argsort(rows, kind="stable")
+            rows = rows[srt]
+            picked = [a[keep][srt] for a in picked]
+            fast = d._FAST[msgid]
+            name = fast.name
+            times[name] = recv_np[rows].tolist()
+            hot = _HOT[msgid] if _HOT is not None else None
+            assert hot is not None
+            if msgid in count_only:
+                skipped += rows.size
+                continue
+            kind = hot.kind
+            col = cols[kind]
+            kind_of[rows] = kind
+            index_of[rows] = np.arange(rows.size)
+            col.recv_s = recv_np[rows]
+            col.header = np.stack([self.sysid[rows], self.compid[rows], self.seq[rows]], axis=1)
+            if kind == K_ATTITUDE or kind == K_POSITION:
+                col.t_us = picked[0].astype(np.int64) * 1000
+                col.vals = np.stack([a.astype(np.float64) for a in picked[1:]], axis=1)
+            elif kind == K_RATES:
+                col.t_us = picked[0].astype(np.int64)
+                col.vals = np.stack([a.astype(np.float64) for a in picked[1:4]], axis=1)
+            elif kind == K_ACTUATORS:
+                t = picked[0].astype(np.int64)
+                ref = _latest_boot(
+                    rows,
+                    sender[rows],
+                    all_rows,
+                    all_boot,
+                    sender[all_rows] if all_rows.size else np.empty(0, np.int64),
+                    self.dec_last_boot,
+                )
+                k = np.where(ref >= 0, np.rint((ref - t) / wrap), 0).astype(np.int64)
+                col.t_us = t + np.maximum(k, 0) * wrap
+                outputs = np.stack([a.astype(np.float64) for a in picked[2:]], axis=1)
+                col.vals = outputs
+                col.port = picked[1].astype(np.int64)
+            else:  # K_VFR
+                col.vals = np.stack([a.astype(np.float64) for a in picked], axis=1)
+        extra: list[Received] = []
+        for i, rec in sorted(self.rare, key=lambda r: r[0]):
+            if i >= n:
+                continue
+            name = d._MSG_NAMES[self.mids[i]]
+            times.setdefault(name, []).append(float(recv_np[i]))
+            if self.mids[i] in count_only:
+                skipped += 1
+                continue
+            kind_of[i] = K_EXTRA
+            index_of[i] = len(extra)
+            extra.append(
+                Received(rec, int(self.sysid[i]), int(self.compid[i]), int(self.seq[i]), float(recv_np[i]))
+            )
+        # last boot time per sender (what the per-record path leaves): the last timed row of each
+        for s in np.unique(sender).tolist():
+            sel = np.flatnonzero(sender[all_rows] == s) if all_rows.size else np.empty(0, np.intp)
+            if sel.size:
+                dec._last_boot_us[(s >> 8, s & 0xFF)] = int(all_boot[sel[-1]])
+        sel = np.flatnonzero(kind_of >= 0)
+        order = list(zip(kind_of[sel].tolist(), index_of[sel].tolist(), strict=True))
+        return ColumnBatch(order, cols, extra, skipped, times)
+
+
+def _latest_boot(
+    rows: NDArray[np.intp],
+    senders: NDArray[np.int64],
+    boot_rows: NDArray[np.intp],
+    boot_us: NDArray[np.int64],
+    boot_senders: NDArray[np.int64],
+    before: dict[tuple[int, int], int],
+) -> NDArray[np.int64]:
+    """For each row, the latest boot time (µs) of a timed row of the same sender before it,
+    else the sender's boot time from before the batch; -1 when there is none."""
+    out = np.full(rows.shape, -1, dtype=np.int64)
+    for s in np.unique(senders).tolist():
+        mine = senders == s
+        sel = boot_senders == s
+        br, bu = boot_rows[sel], boot_us[sel]
+        j = np.searchsorted(br, rows[mine]) - 1
+        prior = before.get((s >> 8, s & 0xFF), -1)
+        out[mine] = np.where(j >= 0, bu[np.maximum(j, 0)] if bu.size else prior, prior)
+    return out
