@@ -47,7 +47,7 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     reboot_jump_s = 1.0
     max_gap_s = 5.0
     max_bank_deg = 15.0
-    max_yaw_rate_dps = 8.0
+    max_yaw_rate_dps = 6.0
     max_pitch_dev_deg = 15.0
     max_heading_dev_deg = 20.0
     min_speed_fraction = 0.6
