@@ -65,13 +65,19 @@ def bench_step(n: int = 20000, reps: int = 3) -> dict[str, float]:
     du = rng.standard_normal((n, gain.n_u)) * 1e-3
     dy = rng.standard_normal((n, gain.n_y)) * 1e-3
     Phi, Gu, Gy, Z = gain.Phi, gain.Gamma_u, gain.Gamma_y, gain.Z_map
-    t_step = t_bare = float("inf")
+    t_step = t_bare = t_ned = float("inf")
+    du_l, dy_l = du.tolist(), dy.tolist()
     for _ in range(reps):
         f.reset()
         t0 = _cpu()
         for k in range(n):
             f.step(du[k], dy[k])
         t_step = min(t_step, (_cpu() - t0) / n)
+        f.reset()
+        t0 = _cpu()
+        for k in range(n):  # the runtime's live step: lists in, NED mean and covariance out
+            f.step_ned(du_l[k], dy_l[k])
+        t_ned = min(t_ned, (_cpu() - t0) / n)
         x = np.zeros(gain.n_states)
         t0 = _cpu()
         for k in range(n):
@@ -79,7 +85,17 @@ def bench_step(n: int = 20000, reps: int = 3) -> dict[str, float]:
             _ = Z @ x
         t_bare = min(t_bare, (_cpu() - t0) / n)
     return {"step_us": t_step * 1e6, "bare_us": t_bare * 1e6, "ratio": t_step / t_bare,
-            "n_states": float(gain.n_states)}  # fmt: skip
+            "ned_us": t_ned * 1e6, "ratio_ned": t_ned / t_bare, "n_states": float(gain.n_states)}  # fmt: skip
+
+
+def probe_s() -> float:
+    """A fixed pure-Python loop (CPU s): how fast this machine runs Python right now (it varies
+    on a shared VM; the real-time multiple moves with it, the ratios against pymavlink less)."""
+    t0 = _cpu()
+    s = 0
+    for i in range(3_000_000):
+        s += i * i % 7
+    return _cpu() - t0
 
 
 # ------------------------------------------------------------------------ 2. replay
@@ -330,14 +346,17 @@ def main() -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     head = [f"Onboard runtime benchmark, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}",
             "", f"Machine: {machine()}; {versions()}. CPU time unless marked wall; best of "
-            f"{args.reps}.", ""]  # fmt: skip
+            f"{args.reps}. Python speed probe (bench_onboard.probe_s): {probe_s():.2f} s.", ""]  # fmt: skip
     print("\n".join(head), file=sys.stderr, flush=True)
     rows = ["| figure | measured | goal | met |", "|---|---|---|---|"]
     st = bench_step(reps=max(args.reps, 3))
     rows.append(_row(f"filter step ({st['n_states']:.0f} states) vs bare numpy matvec",
                      f"{st['step_us']:.1f} µs vs {st['bare_us']:.1f} µs = {st['ratio']:.2f}×",
                      "≤ 3×", st["ratio"] <= 3.0))  # fmt: skip
-    print(rows[-1], file=sys.stderr, flush=True)
+    rows.append(_row("the runtime's step (`WindFilter.step_ned`: lists in, NED mean and covariance out) "
+                     "vs the same bare matvec", f"{st['ned_us']:.1f} µs = {st['ratio_ned']:.2f}×",
+                     "≤ 3×", st["ratio_ned"] <= 3.0))  # fmt: skip
+    print("\n".join(rows[-2:]), file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         tlog = args.tlog
         if tlog is None:

@@ -19,7 +19,10 @@ Decisions (issue #5 items 2 and 5):
   instead: a file can wait, so a replay never drops.
 * **File sinks** (CSV, JSON lines) are written synchronously in the estimator task and
   flushed per row by the sinks: they are fast, and a row must never be lost to a queue.
-  If one fails (disk full, closed stdout) the run stops with :class:`OutputError`.
+  A tlog replay's clean stretches come as columns (:class:`~onboard.mavlink.columns.ColumnBatch`,
+  ``Estimator.feed_columns``): their rows come in bursts of at most ~500 filter steps,
+  written with one ``write_many`` each. If one fails (disk full, closed stdout) the run stops
+  with :class:`OutputError`.
 * **Network and rerun sinks** each sit behind a :class:`QueuedSink`: a bounded
   ``queue.Queue`` of ``sink_rows`` rows and a worker thread, so a slow or blocking sink
   (a rerun viewer that stalls, a full socket buffer) cannot stall the event loop. A full
