@@ -350,7 +350,6 @@ class _Plan:
         key = (mid << 10 | flen) * 2 + v2
         order = np.argsort(key, kind="stable")
         bounds = np.flatnonzero(np.diff(key[order])) + 1
-        groups: dict[int, list[NDArray[np.intp]]] = {}
         for idx in np.split(order, bounds):
             i0 = int(idx[0])
             length = int(flen[i0])
@@ -389,15 +388,13 @@ class _Plan:
             bad = np.flatnonzero(~h.ok(picked))
             if bad.size:
                 n_take = min(n_take, int(idx[bad[0]]))
-            groups.setdefault(msgid, []).append(idx)
-            self.fields.setdefault(msgid, (np.empty(0, np.intp), []))
-            rows, cols = self.fields[msgid]
-            if not cols:
+            prior = self.fields.get(msgid)  # (another length of the same message: appended)
+            if prior is None:
                 self.fields[msgid] = (idx, picked)
             else:
                 self.fields[msgid] = (
-                    np.concatenate([rows, idx]),
-                    [np.concatenate([a, b]) for a, b in zip(cols, picked, strict=True)],
+                    np.concatenate([prior[0], idx]),
+                    [np.concatenate([a, b]) for a, b in zip(prior[1], picked, strict=True)],
                 )
         # sequence numbers: each sender's next one, continuing its tracker
         sender = self.sysid << 8 | self.compid

@@ -1031,35 +1031,33 @@ class Decoder:
         if not self._signature_ok(frame, signed):
             return True  # the frame is intact (CRC good): consume it, counted as rejected
         msgid = _msgid_of(frame)
-        msg: Any = None  # a message this runtime does not use is only counted: not decoded
         try:
-            layout = _LAYOUTS.get(msgid)
-            if layout is None and msgid in _LAYOUT_IDS:
-                layout = _LAYOUTS[msgid] = _Layout(_mav.mavlink_map[msgid])
-            if layout is not None:
-                msg = layout.fields(frame, signed)
-            elif msgid in _CONVERTERS:
-                msg = self._mav.decode(frame)
+            msg = self._message_fields(frame, msgid, signed)
         except Exception:  # pymavlink raises MAVError, struct.error, ...: never escape
             self._reject_byte("bad_data")
             return False
         self._accept(msg, msgid, frame, offset, out)
         return True
 
+    def _message_fields(self, frame: bytearray, msgid: int, signed: bool) -> Any:
+        """The fields of a verified frame (a named tuple of pymavlink's layout, or pymavlink's
+        message), None for a message this runtime does not use (only counted: not decoded).
+        Raises what pymavlink raises on a frame it cannot decode."""
+        layout = _LAYOUTS.get(msgid)
+        if layout is None and msgid in _LAYOUT_IDS:
+            layout = _LAYOUTS[msgid] = _Layout(_mav.mavlink_map[msgid])
+        if layout is not None:
+            return layout.fields(frame, signed)
+        if msgid in _CONVERTERS:
+            return self._mav.decode(frame)
+        return None
+
     def _record_of_verified(self, frame: bytes) -> Record | None:
         """The record :meth:`_decode_verified` makes of an unsigned frame whose CRC verified,
         without any bookkeeping (onboard.mavlink.columns); None where it would make none."""
         msgid = _msgid_of(frame)
         try:
-            layout = _LAYOUTS.get(msgid)
-            if layout is None and msgid in _LAYOUT_IDS:
-                layout = _LAYOUTS[msgid] = _Layout(_mav.mavlink_map[msgid])
-            if layout is not None:
-                msg = layout.fields(bytearray(frame), False)
-            elif msgid in _CONVERTERS:
-                msg = self._mav.decode(bytearray(frame))
-            else:
-                return None
+            msg = self._message_fields(bytearray(frame), msgid, False)
             convert = _CONVERTERS.get(msgid)
             return None if convert is None or msg is None else convert(msg)
         except Exception:  # rejected (_Reject) or undecodable: the per-record path counts it
