@@ -57,6 +57,8 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     max_link_fault_fraction = 0.1         # more duplicated/reordered samples than this: invalid
                                           # (1 = accept a deliberately redundant, duplicating link)
     rate_window_s = 0.5                   # shortest window of both checks (onboard/stream_health.py)
+    heading_residual = true               # take the second-order motion of a heading off the
+                                          # segment's out of the position perturbation (README)
 """
 
 from __future__ import annotations
@@ -139,6 +141,7 @@ class EstimatorSettings:
     min_rate_fraction: float | None = None
     max_link_fault_fraction: float | None = None
     rate_window_s: float | None = None
+    heading_residual: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -310,7 +313,7 @@ def validate(cfg: OnboardConfig) -> OnboardConfig:
             raise ConfigError(f"config key '{key}': must be in 1..1000000, got {v}")
     for f in fields(EstimatorSettings):
         v = getattr(cfg.estimator, f.name)
-        if v is not None and not v > 0:
+        if v is not None and not isinstance(v, bool) and not v > 0:
             raise ConfigError(f"config key 'estimator.{f.name}': must be > 0, got {v}")
     if cfg.duration_s is not None and cfg.duration_s < 0:
         raise ConfigError(f"config key 'duration_s': must be >= 0, got {cfg.duration_s}")
@@ -364,7 +367,7 @@ def estimator_config(s: EstimatorSettings) -> Any:
         elif f.name in health_keys:
             health_kw[f.name] = float(v)
         else:
-            est_kw[f.name] = float(v)
+            est_kw[f.name] = v if isinstance(v, bool) else float(v)
     return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), health=HealthConfig(**health_kw), **est_kw)
 
 

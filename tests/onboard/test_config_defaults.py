@@ -49,3 +49,19 @@ def test_documented_estimator_defaults_are_the_defaults() -> None:
         assert len(doc) >= 10
         for name, value in doc.items():
             assert math.isclose(value, _default(name), rel_tol=1e-9), (name, value, _default(name))
+
+
+def test_heading_residual_key(tmp_path: Path) -> None:
+    """[estimator] heading_residual = false reaches EstimatorConfig; a non-boolean is one line."""
+    import pytest
+
+    from onboard.config import load_config
+    from onboard.errors import ConfigError
+
+    f = tmp_path / "c.toml"
+    f.write_text("[estimator]\nheading_residual = false\n")
+    assert estimator_config(load_config(f).estimator).heading_residual is False
+    assert estimator_config(EstimatorSettings()).heading_residual is True  # the default
+    f.write_text('[estimator]\nheading_residual = "yes"\n')
+    with pytest.raises(ConfigError, match="heading_residual"):
+        load_config(f)
