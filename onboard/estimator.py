@@ -593,11 +593,6 @@ class Estimator:
             self._next_k += 1
         return rows
 
-    def _stale_limit(self, key: str, s: _Stream) -> float:
-        """stale_periods of the stream's period: nominal, or measured when slower (capped)."""
-        measured = self.cfg.stale_periods * (s.dt_ema or 0.0)
-        return min(max(self._stale_s[key], measured), self.cfg.max_stale_s)
-
     def _invalid(self, t: float, reason: str) -> EstimateRow:
         head = reason.partition(":")[0]
         reasons = self.counters.invalid_reasons
@@ -627,7 +622,7 @@ class Estimator:
             if s.sample is None:
                 return self._invalid(t, f"no data yet: {key}")
             assert s.last_t is not None
-            # _stale_limit(key, s), in line
+            # stale_periods of the stream's period: nominal, or measured when slower (capped)
             limit = min(max(stale_s, stale_periods * (s.dt_ema or 0.0)), max_stale)
             if t - s.last_t > limit:
                 return self._invalid(t, f"stale: {key} ({t - s.last_t:.2f} s old)")

@@ -111,28 +111,18 @@ class WindFilter:
 
     # -- step -----------------------------------------------------------------------------
     def step(self, du: ArrayLike, dy: ArrayLike) -> WindEstimate:
-        """Advance one sample with input and measurement perturbations about trim.
-
-        ``du`` (n_u) and ``dy`` (n_y): arrays, or lists of floats (the estimator's per-step path).
-        """
-        if type(du) is list and type(dy) is list and len(du) == self._n_u and len(dy) == self._n_y:
-            uy = du + dy
-            # NaN/inf anywhere: the sum is not finite then (a finite sum that overflows: each entry)
-            if not math.isfinite(sum(uy)) and not all(map(math.isfinite, uy)):
-                raise ValueError("filter input has non-finite entries (du or dy)")
-            self._uy[:] = uy
-        else:
-            du_a = du if type(du) is np.ndarray else np.asarray(du)
-            dy_a = dy if type(dy) is np.ndarray else np.asarray(dy)
-            if du_a.shape != self._du.shape or dy_a.shape != self._dy.shape:
-                raise ValueError(
-                    f"step needs du ({self._n_u},) and dy ({self._n_y},), "
-                    f"got {du_a.shape} and {dy_a.shape}"
-                )
-            self._du[:] = du_a
-            self._dy[:] = dy_a
-            if not math.isfinite(sum(self._uy.tolist())):
-                raise ValueError("filter input has non-finite entries (du or dy)")
+        """Advance one sample with input and measurement perturbations about trim."""
+        du_a = du if type(du) is np.ndarray else np.asarray(du)
+        dy_a = dy if type(dy) is np.ndarray else np.asarray(dy)
+        if du_a.shape != self._du.shape or dy_a.shape != self._dy.shape:
+            raise ValueError(
+                f"step needs du ({self._n_u},) and dy ({self._n_y},), got {du_a.shape} and {dy_a.shape}"
+            )
+        self._du[:] = du_a
+        self._dy[:] = dy_a
+        # NaN/inf anywhere in du or dy (sum of the entries as Python floats: not finite then)
+        if not math.isfinite(sum(self._uy.tolist())):
+            raise ValueError("filter input has non-finite entries (du or dy)")
         np.matmul(self._m, self._xv, out=self._x_next)  # Φ x + Γ_u Δu + Γ_y Δy, Eq. (42)
         self._use(1 - self._cur)  # x⁺ is the state now
         self.n_steps += 1

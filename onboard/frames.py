@@ -54,6 +54,7 @@ class Segment:
     R_ned_from_track: np.ndarray
     cos_psi: float = 1.0  # cos(psi_s), sin(psi_s): R_ned_from_track's entries, as floats
     sin_psi: float = 0.0
+    X0_floats: tuple[float, float, float] = (0.0, 0.0, 0.0)  # X0_ned_m, as floats
 
 
 def envelope_violation(
@@ -76,7 +77,9 @@ def envelope_violation(
 
 def start_segment(t_s: float, psi: float, X_ned: np.ndarray) -> Segment:
     R = R_ned_from_track(psi)
-    return Segment(t_s, psi, np.array(X_ned, dtype=float), R, float(R[0, 0]), float(R[1, 0]))
+    X0 = np.array(X_ned, dtype=float)
+    x0, y0, z0 = X0.tolist()
+    return Segment(t_s, psi, X0, R, float(R[0, 0]), float(R[1, 0]), (x0, y0, z0))
 
 
 def heading_residual_rates(dpsi: float, v_mps: float) -> tuple[float, float]:
@@ -100,7 +103,7 @@ def measurement_perturbation(
     Delta X_T = R_z(psi_s)^T (X - X_0) - [V_trim (t - t_0), 0, 0], on floats (R_z^T: rows
     [c, s, 0], [-s, c, 0], [0, 0, 1]).
     """
-    x0, y0, z0 = seg.X0_ned_m.tolist()
+    x0, y0, z0 = seg.X0_floats
     dn, de = x_m - x0, y_m - y0
     c, s = seg.cos_psi, seg.sin_psi
     return [

@@ -491,8 +491,8 @@ class _Plan:
             fast = d._FAST[msgid]
             name = fast.name
             times[name] = recv_np[rows].tolist()
-            hot = _HOT[msgid] if _HOT is not None else None
-            assert hot is not None
+            assert _HOT is not None  # (built by decode_columns)
+            hot = _HOT[msgid]
             if msgid in count_only:
                 skipped += rows.size
                 continue
