@@ -45,6 +45,7 @@ from onboard.gain_file import GainFile
 from onboard.mavlink.columns import (
     K_ACTUATORS,
     K_ATTITUDE,
+    K_EXTRA,
     K_POSITION,
     K_RATES,
     K_VFR,
@@ -78,6 +79,7 @@ _STREAM_OF_TYPE: dict[type, str] = {
 _DEFER_STEPS = 500
 #: Invalid reasons that end straight flight (settling starts again once they clear).
 _LEAVES_STRAIGHT = ("turn", "out of", "heading", "EKF reset")
+_COLUMN_TYPES = (Attitude, PositionNed, ActuatorOutputs, BodyRates, VfrHud)  # a ColumnBatch's columns
 _JUMP_STREAMS = frozenset({"attitude", "position"})  # the streams _check_jump checks
 
 
@@ -138,6 +140,36 @@ class _Stream:
         self.dt_ema: float | None = None  # measured period (EMA of sample intervals)
 
 
+class _ColumnView:
+    """What _step reads of a ColumnBatch while feed_columns runs: the attitude, position and
+    actuator rows (Python floats), the newest sample of each stream (``newest``, -1: from
+    before the batch) and the inputs of the newest actuator sample (computed when it changes)."""
+
+    __slots__ = ("act", "act_i", "act_u", "att", "newest", "pos")
+
+    def __init__(self, batch: ColumnBatch, newest: list[int]) -> None:
+        self.att: list[list[float]] = batch.cols[K_ATTITUDE].vals.tolist()
+        self.pos: list[list[float]] = batch.cols[K_POSITION].vals.tolist()
+        self.act: list[list[float]] = batch.cols[K_ACTUATORS].vals.tolist()  # (MAVLink: PWM, not normalized)
+        self.newest = newest
+        self.act_i = -1
+        self.act_u: tuple[float, float, float, float] | None = None
+
+
+class _Deferred:
+    """The valid steps feed_columns has not run yet (see _step): [du; dy] of each, flat, and
+    their rows' times and positions."""
+
+    __slots__ = ("n", "t_usec", "times", "uy", "xyz")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.uy: list[float] = []
+        self.times: list[float] = []
+        self.xyz: list[float] = []
+        self.t_usec: list[int] = []
+
+
 class Estimator:
     """Feed `Received` records; get the EstimateRows of the steps they complete."""
 
@@ -177,7 +209,8 @@ class Estimator:
         self._last_recv_s: float | None = None  # receive time of the newest stream sample
         self._outage: tuple[float, float, float | None] | None = None  # see _reboot
         # feed_columns: valid steps deferred (their rows are ints, indices into _done until run)
-        self._deferred: list[tuple[list[float], float, float, float, float, int]] | None = None
+        self._deferred: _Deferred | None = None
+        self._colview: _ColumnView | None = None  # (feed_columns)
         self._deferred_base = 0
         self._done: dict[int, EstimateRow] = {}
         self._inputs_plan: tuple[object, int, tuple[tuple[int, ...], ...], tuple[float, ...]] | None = None
@@ -283,8 +316,9 @@ class Estimator:
         or rebooted sample); one actuator stream, the one in use; no EKF-reset jump (the same
         tests as _check_jump, with a 1 % margin on their limits). Otherwise returns None and
         changes nothing: feed ``batch.records()`` then. Each stream sample updates the stream
-        as feed does (period EMA, health, time); a step sees the newest samples, built as
-        records then; VFR_HUD and the other records as in feed. Rows: those feed returns, in
+        as feed does (period EMA, health, time); a step reads the newest samples' fields from
+        the columns (_ColumnView), the records are built at the end; VFR_HUD and the other
+        records as in feed. Rows: those feed returns, in
         order: returned, or handed to ``emit`` in lists as they are done (every _DEFER_STEPS
         valid steps at most: memory stays bounded) and [] returned. Same rows and state as
         feeding the records: tests/onboard/test_replay_columns.py."""
@@ -301,7 +335,8 @@ class Estimator:
         act = cols[K_ACTUATORS]
         if act.t_us.size and self._act_key is None:
             self._act_key = ("SERVO_OUTPUT_RAW", int(act.port[0]))
-        self._deferred, self._deferred_base, self._done = [], 0, {}
+        self._deferred, self._deferred_base, self._done = _Deferred(), 0, {}
+        self._colview = _ColumnView(batch, newest)
 
         def hand_over() -> None:  # the deferred steps run, every row so far out, in order
             self._run_deferred()
@@ -320,10 +355,12 @@ class Estimator:
         finally:
             self._deferred = None
             self._done = {}
-        for kind, j in reversed(batch.order):  # the receive time of the newest stream sample
-            if kind < K_VFR:
-                self._last_recv_s = float(cols[kind].recv_s[j])
-                break
+            self._colview = None
+        kinds, index = batch.order_arrays()
+        last = np.flatnonzero(kinds < K_VFR)
+        if last.size:  # the receive time of the newest stream sample
+            p = int(last[-1])
+            self._last_recv_s = float(cols[int(kinds[p])].recv_s[int(index[p])])
         return out
 
     def _feed_columns(
@@ -331,51 +368,94 @@ class Estimator:
         secs: list[list[float]], newest: list[int], built: list[int], rows: list[EstimateRow],
         hand_over: Callable[[], None],
     ) -> None:  # fmt: skip
-        """feed_columns' loop over the records (see there)."""
+        """feed_columns' loop (see there), over events instead of records.
+
+        The events are the records that take steps (triggers) and the records fed one by one
+        (``extra``: heartbeats and the like, which change no stream). A stream record is a
+        trigger when floor(t / period + 1e-9) exceeds that of every stream record before it:
+        after each step, next_k is that value + 1 (_flush_to), so feed's test
+        ``floor(...) >= next_k`` holds exactly there. Between events nothing reads the
+        streams, so each is brought up to its newest sample before the event at once: its
+        time, its period EMA (feed's recursion, over the batch beforehand), its health
+        (every sample, in order: StreamHealth.accepted_many), VFR_HUD's airspeed."""
         cols = batch.cols
         period = self.period_s
-        floor = math.floor
-        vfr_air = cols[K_VFR].vals[:, 0].tolist() if cols[K_VFR].vals.size else []
+        kinds, index = batch.order_arrays()
+        if not kinds.size:
+            return
+        pos = [np.flatnonzero(kinds == k) for k in range(K_EXTRA + 1)]  # each kind's records, in order
+        t_all = np.full(kinds.size, -np.inf)
+        for k in range(K_VFR):
+            t_all[pos[k]] = cols[k].t_us[index[pos[k]]] * 1e-6  # (secs[k], as feed: t_us * 1e-6)
+        k_all = np.floor(t_all / period + 1e-9)
+        before = np.empty_like(k_all)  # the largest step index of the stream records before each
+        before[0] = -np.inf if self._next_k is None else self._next_k - 1
+        np.maximum.accumulate(k_all[:-1], out=before[1:])
+        np.maximum(before[1:], before[0], out=before[1:])
+        trig = np.flatnonzero(k_all > before)
+        events = np.union1d(trig, pos[K_EXTRA])
+        is_trig = np.isin(events, trig).tolist()
+        # newest sample of each kind before each event (-1: none in this batch)
+        upto = [(np.searchsorted(pos[k], events) - 1).tolist() for k in range(K_VFR + 1)]
         att_stream = streams[K_ATTITUDE]
-        n_stream = 0
-        for kind, j in batch.order:
-            if kind < K_VFR:
-                n_stream += 1
-                t = secs[kind][j]
-                if self.t_origin_s is None:
-                    self.t_origin_s = t
-                next_k = self._next_k
-                if next_k is None or floor(t / period + 1e-9) >= next_k:
-                    for k in range(3):  # the step reads the newest samples: built as feed stored them
-                        if newest[k] != built[k]:
-                            streams[k].sample = batch.sample(k, newest[k])
-                            built[k] = newest[k]
-                    rows.extend(self._flush_to(t))
-                    if len(self._deferred or ()) >= _DEFER_STEPS:
-                        hand_over()
-                s = streams[kind]
-                dt = None if s.last_t is None else t - s.last_t
-                if dt is not None:
-                    s.dt_ema = dt if s.dt_ema is None else 0.95 * s.dt_ema + 0.05 * dt
-                h = healths[kind]
-                if h is not None:
-                    h.accepted(t, dt)
-                s.last_t = t
-                newest[kind] = j
-            elif kind == K_VFR:
-                n_stream += 1
+        if self.t_origin_s is None:
+            first = np.flatnonzero(kinds < K_VFR)
+            if first.size:
+                self.t_origin_s = float(t_all[first[0]])
+        emas = [_period_emas(secs[k], streams[k].last_t, streams[k].dt_ema) for k in range(K_VFR)]
+        vfr_air = cols[K_VFR].vals[:, 0].tolist() if cols[K_VFR].vals.size else []
+        # each VFR_HUD's time: the newest attitude sample's at its arrival (it has no time field)
+        att_at_vfr = (np.searchsorted(pos[K_ATTITUDE], pos[K_VFR]) - 1).tolist()
+        t_att, att_t0 = secs[K_ATTITUDE], att_stream.last_t
+        vfr_seen = -1
+        t_event = t_all[events].tolist()  # (the time of each trigger)
+        extra_of = index[events].tolist()  # (the index in batch.extra of each other event)
+        extra = batch.extra
+
+        def advance(e: int) -> None:  # every kind up to its newest record before event e
+            nonlocal vfr_seen
+            for k in range(K_VFR):
+                j = upto[k][e]
+                i = newest[k]
+                if j > i:
+                    s = streams[k]
+                    h = healths[k]
+                    if h is not None:
+                        h.accepted_many(secs[k][i + 1 : j + 1], s.last_t)
+                    s.last_t = secs[k][j]
+                    s.dt_ema = emas[k][j]
+                    newest[k] = j
+                    if s.sample is None and k < K_RATES:  # (_step's "no data yet" test reads it)
+                        s.sample = batch.sample(k, j)
+                        built[k] = j
+            j = upto[K_VFR][e]
+            if j > vfr_seen:
+                vfr_seen = j
                 a = vfr_air[j]
                 self._airspeed = a if math.isfinite(a) else None
-                self._airspeed_boot_s = att_stream.last_t  # (MAVLink VFR_HUD has no time field)
+                i = att_at_vfr[j]
+                self._airspeed_boot_s = t_att[i] if i >= 0 else att_t0
+
+        for e in range(events.size):
+            advance(e)
+            if is_trig[e]:  # (_step reads the newest samples from the columns: _ColumnView)
+                rows.extend(self._flush_to(t_event[e]))
+                if self._deferred is not None and self._deferred.n >= _DEFER_STEPS:
+                    hand_over()
             else:
-                rows.extend(self.feed(batch.extra[j]))
-        self.counters.records += n_stream
+                rows.extend(self.feed(extra[extra_of[e]]))
+        upto = [[pos[k].size - 1] for k in range(K_VFR + 1)]  # the end: every record taken
+        advance(0)
+        self.counters.records += int(np.count_nonzero(kinds <= K_VFR))
         for k in range(4):
             if newest[k] != built[k] and newest[k] >= 0:
                 streams[k].sample = batch.sample(k, newest[k])
 
     def _columns_ok(self, batch: ColumnBatch) -> bool:
-        """The checks of feed_columns (see there)."""
+        """The checks of feed_columns (see there); and that no record fed one by one (``extra``)
+        is a stream or VFR_HUD record (_feed_columns steps only at stream records)."""
+        if any(isinstance(it.record, _COLUMN_TYPES) for it in batch.extra):
+            return False
         cols = batch.cols
         for kind, key in ((K_ATTITUDE, "attitude"), (K_POSITION, "position"), (K_ACTUATORS, "actuators"),
                           (K_RATES, "rates")):  # fmt: skip
@@ -628,12 +708,17 @@ class Estimator:
                 return self._invalid(t, f"stale: {key} ({t - s.last_t:.2f} s old)")
         if unhealthy is not None:
             return self._invalid(t, unhealthy)
-        att = self._stale_items[0][1].sample
-        pos = self._stale_items[1][1].sample
-        act = self._stale_items[2][1].sample
-        assert isinstance(att, Attitude) and isinstance(pos, PositionNed)
-        assert isinstance(act, ActuatorOutputs)
-        pqr = self._rates(att)
+        cv = self._colview
+        ia, ip, iu = cv.newest[:3] if cv is not None else (-1, -1, -1)
+        if ia >= 0:  # (feed_columns: the newest samples' fields from the columns, not built)
+            assert cv is not None
+            roll, pitch, yaw, p, q, r = cv.att[ia]
+            pqr: tuple[float, float, float] | None = (p, q, r)
+        else:
+            att = self._stale_items[0][1].sample
+            assert isinstance(att, Attitude)
+            roll, pitch, yaw = att.roll_rad, att.pitch_rad, att.yaw_rad
+            pqr = self._rates(att)
         if pqr is None:
             return self._invalid(t, "no body rates")
         if self._use_airspeed:
@@ -641,19 +726,32 @@ class Estimator:
                 return self._invalid(t, "no data yet: airspeed (VFR_HUD)")
             if t - self._airspeed_boot_s > self.cfg.airspeed_stale_s:
                 return self._invalid(t, f"stale: airspeed ({t - self._airspeed_boot_s:.2f} s old)")
-        if act is self._last_act:  # (records are immutable: 10 Hz actuators, 50 Hz steps)
-            u = self._last_u
+        if iu >= 0:
+            assert cv is not None
+            if iu != cv.act_i:
+                cv.act_i, cv.act_u = iu, self._inputs_of(cv.act[iu], False)
+            u = cv.act_u
         else:
-            u = self._last_u = self._inputs(act)
-            self._last_act = act
+            act = self._stale_items[2][1].sample
+            assert isinstance(act, ActuatorOutputs)
+            if act is self._last_act:  # (records are immutable: 10 Hz actuators, 50 Hz steps)
+                u = self._last_u
+            else:
+                u = self._last_u = self._inputs(act)
+                self._last_act = act
         if u is None:
             return self._invalid(t, "actuator outputs do not cover the mapped channels")
-        x_m, y_m, z_m = pos.x_m, pos.y_m, pos.z_m
-        speed = self._airspeed if self._airspeed is not None else math.hypot(pos.vx_mps, pos.vy_mps)
+        if ip >= 0:
+            assert cv is not None
+            x_m, y_m, z_m, vx, vy, _ = cv.pos[ip]
+        else:
+            pos = self._stale_items[1][1].sample
+            assert isinstance(pos, PositionNed)
+            x_m, y_m, z_m, vx, vy = pos.x_m, pos.y_m, pos.z_m, pos.vx_mps, pos.vy_mps
+        speed = self._airspeed if self._airspeed is not None else math.hypot(vx, vy)
         # Gate on bank and yaw rate low-passed over `gate_tau_s`: turbulence makes them flicker
         # past the limits for a moment; a turn holds them there.
         a = min(1.0, self.period_s / self.cfg.gate_tau_s)
-        roll, pitch, yaw = att.roll_rad, att.pitch_rad, att.yaw_rad
         gate = self._gate
         if gate is None:
             self._gate = gate = [roll, pqr[2]]
@@ -699,9 +797,15 @@ class Estimator:
             self.counters.bad_values += 1
             return self._invalid(t, "non-finite measurement")
         self.counters.valid_steps += 1
-        if self._deferred is not None:  # (feed_columns: the filter steps of a batch at once)
-            self._deferred.append((du + dy, self._row_time(t), x_m, y_m, z_m, round(t * 1e6)))
-            return len(self._deferred) - 1 + self._deferred_base  # type: ignore[return-value]
+        d = self._deferred
+        if d is not None:  # (feed_columns: the filter steps of a batch at once)
+            d.uy += du
+            d.uy += dy
+            d.times.append(self._row_time(t))
+            d.xyz += (x_m, y_m, z_m)
+            d.t_usec.append(round(t * 1e6))
+            d.n += 1
+            return d.n - 1 + self._deferred_base  # type: ignore[return-value]
         # w_NED = R_z(psi_s) w_T and R Sigma R^T, the rotation folded into the filter's output rows
         wind, cov = self.filter.step_ned(du, dy)
         # wind, cov and X are this step's own: handed over, not copied (cov.diagonal(), what
@@ -746,19 +850,20 @@ class Estimator:
 
     def _run_deferred(self) -> None:
         """The filter steps feed_columns deferred (see _step), at once: their rows into _done."""
-        pending = self._deferred
-        if not pending:
+        d = self._deferred
+        if d is None or not d.n:
             return
-        means, covs = self.filter.step_many(np.array([p[0] for p in pending]))
-        rows = step_rows([p[1] for p in pending], means, covs, self._parametric,
-                         np.array([p[2:5] for p in pending]), [p[5] for p in pending])  # fmt: skip
+        uy = np.fromiter(d.uy, np.float64, len(d.uy)).reshape(d.n, -1)
+        xyz = np.fromiter(d.xyz, np.float64, len(d.xyz)).reshape(d.n, 3)
+        means, covs = self.filter.step_many(uy)
+        rows = step_rows(d.times, means, covs, self._parametric, xyz, d.t_usec)
         base = self._deferred_base
-        self._done.update(zip(range(base, base + len(rows)), rows, strict=True))
-        self._deferred_base += len(pending)
-        pending.clear()
+        self._done.update(zip(range(base, base + d.n), rows, strict=True))
+        self._deferred_base += d.n
+        self._deferred = _Deferred()
 
     def _new_segment(self, t: float, psi: float, X: np.ndarray) -> None:
-        if self._deferred:  # the state is read below: the deferred steps first
+        if self._deferred is not None and self._deferred.n:  # the state is read below: run them first
             self._run_deferred()
         old = self._segment
         new = start_segment(t, psi, X)
@@ -790,6 +895,10 @@ class Estimator:
 
     def _inputs(self, act: ActuatorOutputs) -> tuple[float, float, float, float] | None:
         """Actuator outputs -> u = [dT, da, de, dr] with the gain file's mapping."""
+        return self._inputs_of(act.outputs, act.normalized)
+
+    def _inputs_of(self, out: Sequence[float], normalized: bool) -> tuple[float, float, float, float] | None:
+        """_inputs of an ActuatorOutputs' ``outputs`` and ``normalized``."""
         m = self.amap
         plan = self._inputs_plan
         if plan is None or plan[0] is not m:  # the mapping's constants, once per mapping
@@ -798,12 +907,11 @@ class Estimator:
             signs = tuple(m[f"{k}_sign"] for k in ("aileron", "elevator", "rudder"))
             self._inputs_plan = plan = (m, max(chans), idx, signs)
         _, max_chan, idx, signs = plan
-        out = act.outputs
         if max_chan > len(out):
             return None
         pmin, pmax, pc = m["pwm_min_us"], m["pwm_max_us"], m["pwm_center_us"]
         smax = m["surface_max_rad"]
-        if not act.normalized and len(idx[0]) == len(idx[1]) == len(idx[2]) == len(idx[3]) == 1:
+        if not normalized and len(idx[0]) == len(idx[1]) == len(idx[2]) == len(idx[3]) == 1:
             # one channel each (the common mapping): the loop below, in line (0 + x: its sum)
             half = 0.5 * (pmax - pmin)
             sa, se, sr = signs
@@ -820,7 +928,7 @@ class Estimator:
             for i in ch:
                 total += out[i]
             means.append(total / len(ch))
-        if act.normalized:  # surfaces -1..1, motors 0..1 (PX4 actuator_servos / _motors)
+        if normalized:  # surfaces -1..1, motors 0..1 (PX4 actuator_servos / _motors)
             thr = means[0]
             surf = [mean * smax * sign for mean, sign in zip(means[1:], signs, strict=True)]
         else:
@@ -832,3 +940,17 @@ class Estimator:
     def summary(self) -> dict[str, object]:
         """Counters, plus the autopilot time (s since boot) of the first sample: row time 0."""
         return {**self.counters.as_dict(), "first_sample_boot_s": self.t_origin_s}
+
+
+def _period_emas(ts: list[float], last_t: float | None, ema: float | None) -> list[float | None]:
+    """A stream's period EMA after each sample of ts, as feed updates it (from the stream's
+    newest time and EMA before them)."""
+    out: list[float | None] = []
+    add = out.append
+    for t in ts:
+        if last_t is not None:
+            dt = t - last_t
+            ema = dt if ema is None else 0.95 * ema + 0.05 * dt
+        add(ema)
+        last_t = t
+    return out

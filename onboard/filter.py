@@ -29,6 +29,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from onboard.gain_file import N_WIND, GainFile, block_rigid_body_indices
 
+#: steps per block of step_many's lifted recursion (a power of two: Φ^L by squaring)
+_LIFT = 16
+
 
 @dataclass(frozen=True)
 class WindEstimate:
@@ -77,6 +80,10 @@ class WindFilter:
         self._parametric = not gain.is_nominal
         self.n_steps = 0
         self._m_out = self._m
+        self._lift_cache: tuple[NDArray[np.float64], ...] | None = None
+        scale = np.repeat(np.concatenate([[1.0], np.sqrt(gain.norms[1:])]), N_WIND)
+        self._zs = np.ascontiguousarray(self._zmap * scale[:, None])  # x -> [Z_0; √⟨φ_j²⟩ Z_j]
+        self._R = np.eye(3)
         self.set_track_heading(1.0, 0.0)
 
     # -- state -----------------------------------------------------------------------------
@@ -140,7 +147,7 @@ class WindFilter:
         coefficient j ≥ 1 by √⟨φ_j²⟩, so that one matrix-vector product gives x⁺ and the
         rotated, scaled gPC coefficients of the mean wind."""
         n, n_p = self.gain.n_states, self._n_p
-        R = np.array([[cos_psi, -sin_psi, 0.0], [sin_psi, cos_psi, 0.0], [0.0, 0.0, 1.0]])
+        self._R = R = np.array([[cos_psi, -sin_psi, 0.0], [sin_psi, cos_psi, 0.0], [0.0, 0.0, 1.0]])
         rz = np.einsum("ik,pkn->pin", R, self._zmap.reshape(n_p, N_WIND, n))  # R Z_j, Eq. (41c)
         rz[1:] *= np.sqrt(self.gain.norms[1:])[:, None, None]
         self._z_out = np.ascontiguousarray(rz.reshape(N_WIND * n_p, n))  # x⁺ → [z_0; √⟨φ_j²⟩ R Z_j]
@@ -176,32 +183,84 @@ class WindFilter:
 
     def step_many(self, uy: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """:meth:`step_ned` for k steps at once: ``uy`` (k, n_u + n_y) holds [Δu; Δy] of each
-        (finite, checked by the caller). The input terms of all steps in one product, then the
-        recursion, then the outputs of all steps in one product::
+        (finite, checked by the caller). The recursion, x_{i+1} = Φ x_i + G uy_i with
+        G = [Γ_u Γ_y] (Eq. (42)), and its outputs z_i = O_z x_i ([R Z_0; √⟨φ_j²⟩ R Z_j],
+        Eq. (41c)), are taken L = _LIFT steps per product (the lifted system)::
 
-            f_i = [Γ_u Γ_y] [Δu_i; Δy_i],   x_{i+1} = Φ x_i + f_i                 Eq. (42)
-            [z_0; z_j]_i = [R Z_0; √⟨φ_j²⟩ R Z_j] x_{i+1}                         Eq. (41c)
+            x_{b+1} = Φ^L x_b + [Φ^{L-1} G ... Φ G  G] u_b
+            z_{b,m} = O_z Φ^m x_b + Σ_{j<m} O_z Φ^{m-1-j} G uy_{b,j},   m = 1..L
 
+        with u_b the L inputs of block b stacked: one matrix-vector product per L steps, the
+        outputs of every block in two matrix products; the last k mod L steps one by one. The
+        outputs are taken in the track frame and rotated to NED (R z_j) at the end, so the
+        lifted matrices do not depend on the heading.
         Returns the means (k, 3) and covariances (k, 3, 3) in NED, as step_ned does step by
-        step (equal to rounding: tests/onboard/test_filter.py)."""
+        step (equal to rounding: tests/onboard/test_replay_columns.py)."""
         n = self._x.shape[0]
         k = uy.shape[0]
-        forcing = uy @ self._m[:, n:].T
-        phi = self._m[:, :n]
-        xs = np.empty((k, n))
-        x = self._x
-        for i in range(k):
-            x = np.matmul(phi, x, out=xs[i])
-            x += forcing[i]
+        lift = _LIFT
+        nb = k // lift
+        r = self._z_out.shape[0]
+        z = np.empty((k, r))  # [Z_0; √⟨φ_j²⟩ Z_j] of each step, track frame (rotated below)
+        x = self._x.copy()
+        if nb:
+            p_l, c_l, o_p, o_t = self._lifted()
+            u = uy[: nb * lift].reshape(nb, -1)
+            forcing = u @ c_l.T
+            starts = np.empty((nb, n))
+            for b in range(nb):
+                starts[b] = x
+                x = p_l @ x
+                x += forcing[b]
+            z[: nb * lift] = (starts @ o_p.T + u @ o_t.T).reshape(nb * lift, r)
+        if nb * lift < k:
+            rest = uy[nb * lift :]
+            forcing = rest @ self._m[:, n:].T
+            phi = self._m[:, :n]
+            xs = np.empty((rest.shape[0], n))
+            for i in range(rest.shape[0]):
+                x = np.matmul(phi, x, out=xs[i])
+                x += forcing[i]
+            z[nb * lift :] = xs @ self._zs.T
         self._x_next[:] = x
         self._use(1 - self._cur)
         self.n_steps += k
-        z = xs @ self._z_out.T
-        means = z[:, :N_WIND]
+        zr = z.reshape(k, self._n_p, N_WIND) @ self._R.T  # R Z_j of each step: NED
+        means = zr[:, 0]
         if self._n_p == 1:
             return means, np.zeros((k, N_WIND, N_WIND))
-        zs = z[:, N_WIND:].reshape(k, self._n_p - 1, N_WIND)
+        zs = zr[:, 1:]
         return means, np.einsum("tji,tjk->tik", zs, zs)
+
+    def _lifted(self) -> tuple[NDArray[np.float64], ...]:
+        """The lifted system's matrices (see step_many), with O_z in the track frame
+        ([Z_0; √⟨φ_j²⟩ Z_j]: step_many rotates its outputs): Φ^L, [Φ^{L-1} G ... G],
+        [O_z Φ; ...; O_z Φ^L] and the block lower-triangular Toeplitz matrix of the Markov
+        parameters O_z Φ^i G; made at the first call."""
+        if self._lift_cache is not None:
+            return self._lift_cache
+        n = self._x.shape[0]
+        phi, g = self._m[:, :n], self._m[:, n:]
+        lift, q, o = _LIFT, g.shape[1], self._zs
+        r = o.shape[0]
+        pg = [g]  # Φ^i G, i = 0..L-1 (products with the thin factor, not the powers of Φ)
+        for _ in range(lift - 1):
+            pg.append(phi @ pg[-1])
+        op = [o @ phi]  # O_z Φ^m, m = 1..L
+        for _ in range(lift - 1):
+            op.append(op[-1] @ phi)
+        p_l = phi
+        for _ in range(lift.bit_length() - 1):  # Φ^L by squaring (L a power of two)
+            p_l = p_l @ p_l
+        c_l = np.hstack(pg[::-1])
+        o_p = np.vstack(op)
+        markov = [o @ x for x in pg]  # O_z Φ^i G
+        o_t = np.zeros((lift * r, lift * q))
+        for m in range(1, lift + 1):
+            for j in range(m):
+                o_t[(m - 1) * r : m * r, j * q : (j + 1) * q] = markov[m - 1 - j]
+        self._lift_cache = mats = (p_l, c_l, o_p, o_t)
+        return mats
 
     def estimate(self) -> WindEstimate:
         """Wind mean and covariance of the current state (no state change)."""

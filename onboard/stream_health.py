@@ -26,6 +26,7 @@ restored (0.4 s at 50 Hz, 0.6 s at 10 Hz).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 
@@ -90,6 +91,34 @@ class StreamHealth:
                 cfg = self.cfg
                 w = cfg.rate_window_s
                 self.w = max(w, cfg.window_periods / base) if base else w
+
+    def accepted_many(self, ts: Sequence[float], t_prev: float | None) -> None:
+        """:meth:`accepted` of each sample of ts in turn (dt from the one before; t_prev: the
+        stream's newest sample before them, None for none), in one call (a replay's bulk)."""
+        # accepted's body, in line (the same operations in the same order)
+        times, dropped, cfg = self.times, self.dropped, self.cfg
+        fixed_w = self.expected_hz is not None
+        rate_w, periods, tau = cfg.rate_window_s, cfg.window_periods, cfg.baseline_tau_s
+        w, base, t_first = self.w, self.baseline_hz, self.t_first
+        for t in ts:
+            if t_first is None:
+                t_first = t
+            times.append(t)
+            t_min = t - w
+            while times[0] <= t_min:
+                times.popleft()
+            if dropped:
+                _trim(dropped, t_min)
+            if t - t_first >= w:
+                rate = len(times) / w
+                if base is None:
+                    base = rate
+                elif t_prev is not None:
+                    base = base + min(1.0, (t - t_prev) / tau) * (rate - base)
+                if not fixed_w:
+                    w = max(rate_w, periods / base) if base else rate_w
+            t_prev = t
+        self.w, self.baseline_hz, self.t_first = w, base, t_first
 
     def dropped_at(self, t_newest: float) -> None:
         """A duplicate or reordered sample arrived while the newest was at t_newest (s)."""

@@ -23,7 +23,7 @@ against them), receive-time bookkeeping, count-only messages, rate times. Messag
 the hot set (HEARTBEAT, COMMAND_ACK, ...) are decoded one by one as the general path decodes
 them. ``ColumnBatch.records()`` builds the records the per-record path would have returned,
 in log order (for an estimator that cannot take the columns): equality in
-tests/onboard/test_decode_columns.py.
+tests/onboard/test_replay_columns.py.
 """
 
 from __future__ import annotations
@@ -81,9 +81,18 @@ class ColumnBatch:
     extra: list[Received]
     skipped: int = 0
     rate_times: dict[str, list[float]] = field(default_factory=dict)
+    # ``order`` as two int64 arrays (kinds, indices); None: made from ``order`` when asked
+    order_np: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
 
     def __len__(self) -> int:
         return len(self.order)
+
+    def order_arrays(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """``order`` as (kinds, indices) arrays."""
+        if self.order_np is None:
+            o = np.array(self.order, dtype=np.int64).reshape(-1, 2)
+            self.order_np = (o[:, 0].copy(), o[:, 1].copy())
+        return self.order_np
 
     def record(self, kind: int, j: int) -> Received:
         """The Received the per-record path returns for record j of a kind."""
@@ -228,21 +237,21 @@ def decode_columns(
         _KNOWN[list(d._MSG_NAMES)] = True
     starts, ends, mids = _frame(buf, pos, max_frames, _KNOWN)
     if len(starts) < COLUMN_MIN:
-        return pos, last_ts, None, (ends[-1] if ends else pos) + 1
+        return pos, last_ts, None, (int(ends[-1]) if ends.size else pos) + 1
     view = np.frombuffer(buf, dtype=np.uint8)
     try:
         plan = _Plan(view, buf, starts, ends, mids, dec, _HOT)
     finally:
         del view  # (the reader resizes buf later: no export may outlive this call)
     if plan.n_take < COLUMN_MIN:  # not clean near pos: the per-record paths take what was framed
-        return pos, last_ts, None, ends[-1] + 1
+        return pos, last_ts, None, int(ends[-1]) + 1
     end, ts, batch = plan.commit(dec, counts, last_ts)
     return end, ts, batch, end
 
 
 def _frame(
     buf: bytearray, pos: int, max_frames: int, known: NDArray[np.bool_]
-) -> tuple[list[int], list[int], list[int]]:
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.int64]]:
     """Record starts, frame ends and message ids of the whole, unsigned records from pos.
 
     For every offset of a window of the buffer at once: where the record starting there would
@@ -250,54 +259,36 @@ def _frame(
     or past the buffer); then the chain of records from pos is followed through that array,
     window after window (the first one small: a log with frequent faults costs little)."""
     n = len(buf)
-    starts: list[int] = []
-    ends: list[int] = []
+    starts: list[NDArray[np.intp]] = []  # per window
+    ends: list[NDArray[np.intp]] = []
+    count = 0
     p = pos
     window = COLUMN_MIN * 64
     view = np.frombuffer(buf, dtype=np.uint8)
     try:
-        while len(starts) < max_frames:
+        while count < max_frames:
             lo = p + _TS_LEN
             m = min(n - lo - 2, window)  # offsets whose frame's first three bytes are in buf
             if m <= 0:
                 break
             magic = view[lo : lo + m]
-            length = view[lo + 1 : lo + 1 + m].astype(np.int32)
-            flags = view[lo + 2 : lo + 2 + m]
-            off = np.arange(lo, lo + m, dtype=np.int32)
-            nxt = np.where(
-                (magic == _MAGIC_V2) & (flags == 0),
-                off + length + (_HEADER_V2 + 2),
-                np.where(magic == _MAGIC_V1, off + length + (_HEADER_V1 + 2), -1),
-            )
-            nxt = np.where(nxt > n, -1, nxt - p).astype(np.int32)  # relative to p (the window's first record)
-            chain = memoryview(nxt)  # type: ignore[arg-type]  # Python ints, fast
-            rel: list[int] = []
-            add = rel.append
-            i = 0
-            broken = True
-            for _ in range(max_frames - len(starts)):
-                j = chain[i]
-                if j < 0:
-                    break
-                add(i)
-                i = j
-                if i >= m:  # the next record starts past the window: on to the next one
-                    broken = False
-                    break
-            else:
-                broken = False  # (max_frames reached)
-            del chain
-            if rel:
-                starts.extend((np.asarray(rel) + p).tolist())
-                ends.extend((np.asarray([*rel[1:], int(nxt[rel[-1]])]) + p).tolist())
+            c = np.flatnonzero((magic == _MAGIC_V2) | (magic == _MAGIC_V1))  # offsets (from p) of markers
+            v2 = magic[c] == _MAGIC_V2
+            end = lo + c + view[lo + 1 + c] + np.where(v2, _HEADER_V2 + 2, _HEADER_V1 + 2)  # (intp)
+            ok = (~v2 | (view[lo + 2 + c] == 0)) & (end <= n)  # no incompatibility flags; whole
+            cand, tgt = c[ok], end[ok] - p  # offsets relative to p (the window's first record)
+            path, i, broken = _walk(cand, tgt, m, max_frames - count)
+            starts.append(cand[path] + p)
+            ends.append(tgt[path] + p)
+            count += path.size
             p += i
-            if broken or len(starts) >= max_frames:
+            if broken or count >= max_frames:
                 break
             window = min(window * 4, _MAX_WINDOW)  # (its temporaries: a few arrays of this many ints)
-        if not starts:
-            return [], [], []
-        fs = np.array(starts, dtype=np.intp) + _TS_LEN
+        if not count:
+            return np.empty(0, np.intp), np.empty(0, np.intp), np.empty(0, np.int64)
+        st, en = np.concatenate(starts), np.concatenate(ends)
+        fs = st + _TS_LEN
         v2 = view[fs] == _MAGIC_V2
         top = n - 1  # (a MAVLink1 frame's bytes 7-9 may lie past the buffer: clamped, not used)
         mid = np.where(
@@ -310,8 +301,47 @@ def _frame(
     finally:
         del view
     unknown = np.flatnonzero((mid >= known.size) | ~known[np.minimum(mid, known.size - 1)])
-    k = int(unknown[0]) if unknown.size else len(starts)
-    return starts[:k], ends[:k], mid[:k].tolist()
+    k = int(unknown[0]) if unknown.size else st.size
+    return st[:k], en[:k], mid[:k]
+
+
+def _rows(view: NDArray[np.uint8], starts: NDArray[np.intp], width: int) -> NDArray[np.uint8]:
+    """The bytes view[s : s + width] of each start s, as the rows of a new (len(starts), width)
+    array: rows of a sliding-window view of the buffer, picked (whole rows copied)."""
+    windows = np.lib.stride_tricks.as_strided(view, (view.size - width + 1, width), (1, 1), writeable=False)
+    return windows[starts]
+
+
+def _walk(
+    cand: NDArray[np.intp], tgt: NDArray[np.intp], m: int, limit: int
+) -> tuple[NDArray[np.intp], int, bool]:
+    """The chain of records from offset 0: ``cand`` are the offsets (ascending) that hold a
+    frame, ``tgt`` the offset of the record after each. Returns the indices into cand of at
+    most ``limit`` records, up to the first offset without a frame (broken: True) or past
+    the window (>= m), and that next offset.
+
+    The walk is x_{i+1} = tgt(x_i). It is found by pointer doubling instead of one step at a
+    time: J_0 is the successor's index in cand (or STOP), J_{k+1} = J_k[J_k]; from the start,
+    each level k (top down) inserts J_k of every node found so far after it, which lists
+    x_0, x_1, ... x_{2^K - 1} in order; the chain is the part before the first STOP (absorbing)."""
+    if not cand.size or cand[0] != 0:
+        return np.empty(0, np.intp), 0, True
+    n_c = cand.size
+    stop = n_c
+    at = np.minimum(np.searchsorted(cand, tgt), n_c - 1)
+    succ = np.append(np.where((tgt < m) & (cand[at] == tgt), at, stop), stop)
+    levels = [succ]
+    while (1 << len(levels)) <= min(n_c, limit):
+        j = levels[-1]
+        levels.append(j[j])
+    path = np.zeros(1, dtype=np.intp)
+    for j in reversed(levels):
+        path = np.stack([path, j[path]], axis=1).ravel()
+    n = int(np.count_nonzero(path != stop))
+    if n > limit:  # (max_frames reached)
+        return path[:limit], int(tgt[path[limit - 1]]), False
+    i = int(tgt[path[n - 1]])
+    return path[:n], i, i < m
 
 
 class _Plan:
@@ -321,9 +351,9 @@ class _Plan:
         self,
         view: NDArray[np.uint8],
         buf: bytearray,
-        starts: list[int],
-        ends: list[int],
-        mids: list[int],
+        starts: NDArray[np.intp],
+        ends: NDArray[np.intp],
+        mids: NDArray[np.int64],
         dec: Decoder,
         hot: dict[int, _Hot],
     ) -> None:
@@ -331,18 +361,18 @@ class _Plan:
 
         self.starts, self.ends, self.mids = starts, ends, mids
         n = len(starts)
-        st = np.array(starts, dtype=np.intp)
+        st = starts
         fs = st + _TS_LEN
-        flen = np.array(ends, dtype=np.intp) - fs
+        flen = ends - fs
         self.flen = flen
         v2 = view[fs] == _MAGIC_V2
-        self.ts = view[st[:, None] + np.arange(_TS_LEN)].view(">u8").ravel().astype(np.uint64)
+        self.ts = _rows(view, st, _TS_LEN).view(">u8").ravel().astype(np.uint64)
         seq_off = np.where(v2, 4, 2)
         self.seq = view[fs + seq_off].astype(np.int64)
         self.sysid = view[fs + seq_off + 1].astype(np.int64)
         self.compid = view[fs + seq_off + 2].astype(np.int64)
         n_take = n
-        mid = np.array(mids, dtype=np.int64)
+        mid = mids
         self.fields: dict[
             int, tuple[NDArray[np.intp], list[NDArray[Any]]]
         ] = {}  # msgid: (rows, picked fields)
@@ -353,10 +383,10 @@ class _Plan:
         for idx in np.split(order, bounds):
             i0 = int(idx[0])
             length = int(flen[i0])
-            msgid = mids[i0]
+            msgid = int(mids[i0])
             f0 = fs[idx]
             # the CRC span (after the marker, before the CRC), gathered with int32 indices
-            body = view[f0[:, None].astype(np.int32) + np.arange(1, length - 2, dtype=np.int32)]
+            body = _rows(view, f0 + 1, length - 3)
             stored = view[f0 + length - 2].astype(np.uint32) | (view[f0 + length - 1].astype(np.uint32) << 8)
             bad = np.flatnonzero(crc_many(body, d._mav.mavlink_map[msgid].crc_extra) != stored)
             if bad.size:
@@ -364,7 +394,7 @@ class _Plan:
             fast = d._FAST.get(msgid)
             if fast is None:  # HEARTBEAT, COMMAND_ACK, ...: one by one, as the general path
                 for i in idx.tolist():
-                    rec = dec._record_of_verified(bytes(buf[starts[i] + _TS_LEN : ends[i]]))
+                    rec = dec._record_of_verified(bytes(buf[int(starts[i]) + _TS_LEN : int(ends[i])]))
                     if rec is None or getattr(rec, "time_boot_us", None) is not None:
                         n_take = min(n_take, i)  # rejected, or timed (boot-time bookkeeping): per record
                     self.rare.append((i, rec))
@@ -425,11 +455,11 @@ class _Plan:
         c["bytes_in"] += int(self.flen[:n].sum())
         c["frames_ok"] += n
         counts["tlog_records"] += n
-        ts_int = ts.tolist()
-        prev = [ts_int[0] if last_ts is None else last_ts, *ts_int[:-1]]
-        counts["tlog_time_backwards"] += sum(1 for a, b in zip(ts_int, prev, strict=True) if a < b)
+        last = int(ts[-1])
+        back = int(np.count_nonzero(ts[1:] < ts[:-1]))  # each time against its predecessor's
+        counts["tlog_time_backwards"] += back + int(last_ts is not None and int(ts[0]) < last_ts)
         names = d._MSG_NAMES
-        mids = np.array(self.mids[:n], dtype=np.int64)
+        mids = self.mids[:n]
         uniq, cnt = np.unique(mids, return_counts=True)
         msg_counts = dec._msg_counts
         for msgid, k in zip(uniq.tolist(), cnt.tolist(), strict=True):
@@ -451,7 +481,7 @@ class _Plan:
         dec._chunks.clear()
         dec._chunks.append((dec._buf_start - int(self.flen[n - 1]), float(recv[n - 1])))
         batch = self._batch(dec, n, recv, sender)
-        return self.ends[n - 1], ts_int[-1], batch
+        return int(self.ends[n - 1]), last, batch
 
     def _batch(
         self, dec: Decoder, n: int, recv_np: NDArray[np.float64], sender: NDArray[np.int64]
@@ -529,9 +559,9 @@ class _Plan:
         for i, rec in sorted(self.rare, key=lambda r: r[0]):
             if i >= n:
                 continue
-            name = d._MSG_NAMES[self.mids[i]]
+            name = d._MSG_NAMES[int(self.mids[i])]
             times.setdefault(name, []).append(float(recv_np[i]))
-            if self.mids[i] in count_only:
+            if int(self.mids[i]) in count_only:
                 skipped += 1
                 continue
             kind_of[i] = K_EXTRA
@@ -545,8 +575,9 @@ class _Plan:
             if sel.size:
                 dec._last_boot_us[(s >> 8, s & 0xFF)] = int(all_boot[sel[-1]])
         sel = np.flatnonzero(kind_of >= 0)
-        order = list(zip(kind_of[sel].tolist(), index_of[sel].tolist(), strict=True))
-        return ColumnBatch(order, cols, extra, skipped, times)
+        kinds, index = kind_of[sel], index_of[sel]
+        order = list(zip(kinds.tolist(), index.tolist(), strict=True))
+        return ColumnBatch(order, cols, extra, skipped, times, (kinds, index))
 
 
 def _latest_boot(

@@ -17,7 +17,7 @@ Many frames of one message id and length are checked and unpacked at once, as nu
   Python floats, integers the same ints).
 
 Equality with the per-frame path (``binascii.crc_hqx``, ``struct.unpack_from``):
-tests/onboard/test_decode_columns.py.
+tests/onboard/test_replay_columns.py.
 """
 
 from __future__ import annotations

@@ -252,24 +252,29 @@ def test_step_rows_equal_handed_over_rows() -> None:
         invalid_step_row(1.0, "", True, 1)
 
 
-def test_step_many_equals_step_ned_step_by_step() -> None:
-    """Filter.step_many (the batched recursion) = step_ned k times: states, means, covariances
-    to rounding (reference: the per-step product [x+; z] = O [x; du; dy], Eq. (42), (41c))."""
+@pytest.mark.parametrize(("gain_name", "k"), [(None, 300), (None, 5), (None, 64), ("mtd_nominal_va.npz", 77)])
+def test_step_many_equals_step_ned_step_by_step(gain_name: str | None, k: int) -> None:
+    """Filter.step_many (the lifted recursion, 16 steps per block, and the rest step by step)
+    = step_ned k times: states, means, covariances to rounding (reference: the per-step
+    product [x+; z] = O [x; du; dy], Eq. (42), (41c)); k below, at and between multiples of
+    the block; two calls in a row, the second after a heading change."""
     from onboard.filter import WindFilter
 
-    gain = load_gain(None)
+    shipped = Path(__file__).parents[2] / "onboard" / "data"
+    gain = load_gain(None if gain_name is None else str(shipped / gain_name))
     rng = np.random.default_rng(26)
-    uy = rng.standard_normal((300, gain.n_u + gain.n_y)) * 0.1
     one, many = WindFilter(gain), WindFilter(gain)
-    for f in (one, many):
-        f.set_track_heading(np.cos(0.7), np.sin(0.7))
-    ref = [one.step_ned(list(r[: gain.n_u]), list(r[gain.n_u :])) for r in uy.tolist()]
-    means, covs = many.step_many(uy)
-    scale = max(float(np.abs(np.array([m for m, _ in ref])).max()), 1e-3)
-    np.testing.assert_allclose(means, np.array([m for m, _ in ref]), rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(covs, np.array([c for _, c in ref]), rtol=1e-9, atol=1e-14)
-    np.testing.assert_allclose(many.state, one.state, rtol=0, atol=1e-12 * float(np.abs(one.state).max()))
-    assert many.n_steps == one.n_steps == 300
+    for psi in (0.7, -2.1):
+        uy = rng.standard_normal((k, gain.n_u + gain.n_y)) * 0.1
+        for f in (one, many):
+            f.set_track_heading(np.cos(psi), np.sin(psi))
+        ref = [one.step_ned(list(r[: gain.n_u]), list(r[gain.n_u :])) for r in uy.tolist()]
+        means, covs = many.step_many(uy)
+        scale = max(float(np.abs(np.array([m for m, _ in ref])).max()), 1e-3)
+        np.testing.assert_allclose(means, np.array([m for m, _ in ref]), rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(covs, np.array([c for _, c in ref]), rtol=1e-9, atol=1e-14)
+        np.testing.assert_allclose(many.state, one.state, rtol=0, atol=1e-12 * float(np.abs(one.state).max()))
+    assert many.n_steps == one.n_steps == 2 * k
 
 
 def test_write_many_equals_write(tmp_path: Path) -> None:
@@ -294,3 +299,38 @@ def test_write_many_equals_write(tmp_path: Path) -> None:
             many.write_many(rows[:20])
             many.write_many(rows[20:])
         assert b.read_text() == a.read_text() and a.read_text().count("\n") >= 50
+
+
+def _walk_reference(nxt: np.ndarray, m: int, limit: int) -> tuple[list[int], int, bool]:
+    """The chain walked one record at a time (what columns._walk finds by pointer doubling)."""
+    rel: list[int] = []
+    i = 0
+    for _ in range(limit):
+        j = int(nxt[i])
+        if j < 0:
+            return rel, i, True
+        rel.append(i)
+        i = j
+        if i >= m:
+            return rel, i, False
+    return rel, i, False
+
+
+def test_walk_equals_the_record_by_record_walk() -> None:
+    """columns._walk (pointer doubling) = following nxt one record at a time, on random chains
+    (seeded) with breaks, decoy offsets, exits past the window and small limits."""
+    rng = np.random.default_rng(27)
+    for trial in range(300):
+        m = int(rng.integers(1, 400))
+        nxt = np.full(m, -1, dtype=np.int32)
+        decoys = rng.random(m) < 0.3  # offsets with a frame off the chain
+        nxt[decoys] = (np.flatnonzero(decoys) + rng.integers(1, 40, int(decoys.sum()))).astype(np.int32)
+        i = 0
+        while i < m and rng.random() > 0.01:  # the chain, with a break now and then
+            nxt[i] = i + int(rng.integers(1, 30))
+            i = int(nxt[i])
+        limit = int(rng.integers(1, 50)) if trial % 3 == 0 else 10**6
+        cand = np.flatnonzero(nxt >= 0)
+        path, i_next, broken = columns._walk(cand, nxt[cand].astype(np.intp), m, limit)
+        ref = _walk_reference(nxt, m, limit)
+        assert (cand[path].tolist(), i_next, broken) == ref, trial

@@ -96,3 +96,31 @@ def test_restart_forgets_the_window_keeps_the_rate() -> None:
     h.restart()
     assert h.problem("attitude", 0.1) is None  # new clock: not judged before a full window
     assert h.baseline_hz == pytest.approx(50.0, rel=0.03)
+
+
+@pytest.mark.parametrize("expected_hz", [None, 10.0])
+def test_accepted_many_equals_accepted_one_by_one(expected_hz: float | None) -> None:
+    """The bulk form (a replay's) leaves the state accepted() leaves, sample by sample, with
+    drops and steps between the bulks: the reference is accepted() itself. Jittered times
+    (seeded) at 10 Hz, a 3 s gap and a rate change, so that the window follows the rate."""
+    import numpy as np
+
+    rng = np.random.default_rng(41)
+    times = np.cumsum(np.concatenate([rng.uniform(0.08, 0.12, 60), [3.0], rng.uniform(0.02, 0.3, 80)]))
+    ts = times.tolist()
+    one, many = StreamHealth(CFG, expected_hz), StreamHealth(CFG, expected_hz)
+    prev = None
+    for i in range(0, len(ts), 7):
+        chunk = ts[i : i + 7]
+        many.accepted_many(chunk, prev)
+        for t in chunk:
+            one.accepted(t, None if prev is None else t - prev)
+            prev = t
+        for h in (one, many):
+            h.dropped_at(prev)
+        step = prev + 0.01
+        assert one.problem("actuators", step) == many.problem("actuators", step)
+        for a in StreamHealth.__slots__:
+            va, vb = getattr(one, a), getattr(many, a)
+            assert (list(va) == list(vb)) if hasattr(va, "popleft") else va == vb, a
+    assert one.baseline_hz is not None and one.t_first == ts[0]
