@@ -280,7 +280,11 @@ _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 def bench_imports(reps: int = 3) -> dict[str, Any]:
     """Import time of what `replay`/`run` import: -X importtime (wall) and CPU time."""
     best = float("inf")
-    env = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}  # as a user starts it
+    # as a user starts it: no thread settings, and with the bytecode cache (an installed
+    # package has its .pyc files; PYTHONDONTWRITEBYTECODE would recompile every edited module
+    # at every start), which the first, untimed import brings up to date
+    env = {k: v for k, v in os.environ.items() if k not in (*_THREAD_VARS, "PYTHONDONTWRITEBYTECODE")}
+    subprocess.run([sys.executable, "-c", _IMPORT_CODE], check=True, env=env)
     for _ in range(reps):
         p = subprocess.run([sys.executable, "-X", "importtime", "-c", _IMPORT_CODE],
                            capture_output=True, text=True, check=True, env=env)  # fmt: skip
