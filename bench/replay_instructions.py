@@ -90,7 +90,8 @@ def main() -> int:
     for tree in trees:
         n, steps = replay_instructions(tree, args.tlog)
         counts[tree] = n
-        print(f"{tree}: {n / 1e6:.0f} M instructions, {steps} steps, {n / max(steps, 1) / 1e3:.0f} k per step")
+        per_step = n / max(steps, 1) / 1e3
+        print(f"{tree}: {n / 1e6:.0f} M instructions, {steps} steps, {per_step:.0f} k per step")
     if args.tree:
         print(f"this tree / {args.tree}: {counts[here] / counts[trees[1]]:.3f}")
     return 0

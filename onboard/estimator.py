@@ -702,8 +702,12 @@ class Estimator:
             if s.sample is None:
                 return self._invalid(t, f"no data yet: {key}")
             assert s.last_t is not None
-            # stale_periods of the stream's period: nominal, or measured when slower (capped)
-            limit = min(max(stale_s, stale_periods * (s.dt_ema or 0.0)), max_stale)
+            # stale_periods of the stream's period: nominal, or measured when slower (capped):
+            # min(max(stale_s, measured), max_stale), without the builtins' call overhead
+            measured = stale_periods * (s.dt_ema or 0.0)
+            limit = measured if measured > stale_s else stale_s
+            if limit > max_stale:
+                limit = max_stale
             if t - s.last_t > limit:
                 return self._invalid(t, f"stale: {key} ({t - s.last_t:.2f} s old)")
         if unhealthy is not None:

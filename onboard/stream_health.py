@@ -114,9 +114,11 @@ class StreamHealth:
                 if base is None:
                     base = rate
                 elif t_prev is not None:
-                    base = base + min(1.0, (t - t_prev) / tau) * (rate - base)
+                    f = (t - t_prev) / tau
+                    base = base + (f if f < 1.0 else 1.0) * (rate - base)  # min(1, f)
                 if not fixed_w:
-                    w = max(rate_w, periods / base) if base else rate_w
+                    f = periods / base if base else rate_w
+                    w = f if f > rate_w else rate_w  # max(rate_w, f)
             t_prev = t
         self.w, self.baseline_hz, self.t_first = w, base, t_first
 

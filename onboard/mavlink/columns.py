@@ -312,6 +312,12 @@ def _rows(view: NDArray[np.uint8], starts: NDArray[np.intp], width: int) -> NDAr
     return windows[starts]
 
 
+def _senders(sender: NDArray[np.int64]) -> list[int]:
+    """The distinct values (sysid << 8 | compid, 16 bits) of ``sender``, ascending: np.unique's
+    answer by counting (no sort or hash of every row)."""
+    return np.flatnonzero(np.bincount(sender, minlength=1)).tolist() if sender.size else []
+
+
 def _walk(
     cand: NDArray[np.intp], tgt: NDArray[np.intp], m: int, limit: int
 ) -> tuple[NDArray[np.intp], int, bool]:
@@ -428,7 +434,7 @@ class _Plan:
                 )
         # sequence numbers: each sender's next one, continuing its tracker
         sender = self.sysid << 8 | self.compid
-        for s in np.unique(sender).tolist():
+        for s in _senders(sender):
             rows = np.flatnonzero(sender == s)
             seqs = self.seq[rows]
             jumps = np.flatnonzero((seqs[1:] - seqs[:-1]) % 256 != 1)
@@ -470,7 +476,7 @@ class _Plan:
                 c["unsupported_type"] += k
         # sequence trackers: the last number of each sender (a new sender: a tracker at its first)
         sender = (self.sysid[:n] << 8) | self.compid[:n]
-        for s in np.unique(sender).tolist():
+        for s in _senders(sender):
             rows = np.flatnonzero(sender == s)
             k = (s >> 8, s & 0xFF)
             if k not in dec._seq:
@@ -570,7 +576,7 @@ class _Plan:
                 Received(rec, int(self.sysid[i]), int(self.compid[i]), int(self.seq[i]), float(recv_np[i]))
             )
         # last boot time per sender (what the per-record path leaves): the last timed row of each
-        for s in np.unique(sender).tolist():
+        for s in _senders(sender):
             sel = np.flatnonzero(sender[all_rows] == s) if all_rows.size else np.empty(0, np.intp)
             if sel.size:
                 dec._last_boot_us[(s >> 8, s & 0xFF)] = int(all_boot[sel[-1]])
@@ -591,7 +597,7 @@ def _latest_boot(
     """For each row, the latest boot time (µs) of a timed row of the same sender before it,
     else the sender's boot time from before the batch; -1 when there is none."""
     out = np.full(rows.shape, -1, dtype=np.int64)
-    for s in np.unique(senders).tolist():
+    for s in _senders(senders):
         mine = senders == s
         sel = boot_senders == s
         br, bu = boot_rows[sel], boot_us[sel]
