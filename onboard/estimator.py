@@ -356,7 +356,7 @@ class Estimator:
             self._deferred = None
             self._done = {}
             self._colview = None
-        kinds, index = batch.order_arrays()
+        kinds, index = batch.kinds, batch.index
         last = np.flatnonzero(kinds < K_VFR)
         if last.size:  # the receive time of the newest stream sample
             p = int(last[-1])
@@ -380,7 +380,7 @@ class Estimator:
         (every sample, in order: StreamHealth.accepted_many), VFR_HUD's airspeed."""
         cols = batch.cols
         period = self.period_s
-        kinds, index = batch.order_arrays()
+        kinds, index = batch.kinds, batch.index
         if not kinds.size:
             return
         pos = [np.flatnonzero(kinds == k) for k in range(K_EXTRA + 1)]  # each kind's records, in order

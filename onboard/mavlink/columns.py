@@ -41,7 +41,7 @@ from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, R
 if TYPE_CHECKING:
     from onboard.mavlink.decode import Decoder
 
-# Kinds of a ColumnBatch's records (``order``): the four streams, VFR_HUD, others (``extra``).
+# Kinds of a ColumnBatch's records (``kinds``): the four streams, VFR_HUD, others (``extra``).
 K_ATTITUDE, K_POSITION, K_ACTUATORS, K_RATES, K_VFR, K_EXTRA = range(6)
 _TS_LEN = 8
 _MAGIC_V1, _MAGIC_V2 = 0xFE, 0xFD
@@ -69,30 +69,23 @@ class StreamColumns:
 class ColumnBatch:
     """Clean tlog records as columns (see the module docstring).
 
-    ``order``: (kind, index within the kind) of every record in log order; ``cols``: the
+    ``kinds``, ``index``: the kind and the index within its kind of every record, in log
+    order; ``cols``: the
     columns of each kind K_ATTITUDE..K_VFR (vals: Attitude roll, pitch, yaw, p, q, r;
     PositionNed x..vz; ActuatorOutputs outputs (tuples), port; BodyRates p, q, r;
     VfrHud airspeed, groundspeed, heading, throttle, alt, climb); ``extra``: the other
     records, built; ``skipped``/``rate_times`` as in :class:`~onboard.records.ReplayBatch`.
     """
 
-    order: list[tuple[int, int]]
+    kinds: NDArray[np.int64]
+    index: NDArray[np.int64]
     cols: tuple[StreamColumns, ...]
     extra: list[Received]
     skipped: int = 0
     rate_times: dict[str, list[float]] = field(default_factory=dict)
-    # ``order`` as two int64 arrays (kinds, indices); None: made from ``order`` when asked
-    order_np: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
 
     def __len__(self) -> int:
-        return len(self.order)
-
-    def order_arrays(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """``order`` as (kinds, indices) arrays."""
-        if self.order_np is None:
-            o = np.array(self.order, dtype=np.int64).reshape(-1, 2)
-            self.order_np = (o[:, 0].copy(), o[:, 1].copy())
-        return self.order_np
+        return int(self.kinds.size)
 
     def record(self, kind: int, j: int) -> Received:
         """The Received the per-record path returns for record j of a kind."""
@@ -120,7 +113,7 @@ class ColumnBatch:
 
     def records(self) -> list[Received]:
         """Every record, built, in log order (what the per-record path returns)."""
-        return [self.record(k, j) for k, j in self.order]
+        return [self.record(k, j) for k, j in zip(self.kinds.tolist(), self.index.tolist(), strict=True)]
 
 
 # -- the hot messages: fields, checks (as decode.py's _fast_* converters), record kind ------
@@ -581,9 +574,7 @@ class _Plan:
             if sel.size:
                 dec._last_boot_us[(s >> 8, s & 0xFF)] = int(all_boot[sel[-1]])
         sel = np.flatnonzero(kind_of >= 0)
-        kinds, index = kind_of[sel], index_of[sel]
-        order = list(zip(kinds.tolist(), index.tolist(), strict=True))
-        return ColumnBatch(order, cols, extra, skipped, times, (kinds, index))
+        return ColumnBatch(kind_of[sel], index_of[sel], cols, extra, skipped, times)
 
 
 def _latest_boot(

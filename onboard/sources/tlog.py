@@ -153,9 +153,10 @@ class TlogReader:
                 buf += chunk
                 n = len(buf)
                 # Every byte bit-reversed, once per chunk, for the CRC of the frames read in
-                # place (as frame_crc_ok does per frame; see decode.py).
-                rev = buf.translate(_REV8)
-                revm = memoryview(rev)
+                # place (as frame_crc_ok does per frame; see decode.py): from where the
+                # per-record paths first need it (a columnar replay takes most of a chunk before).
+                rev: bytearray | None = None
+                revm = memoryview(b"")
                 while True:
                     if not skipped and not stop_early:  # the common case, many records at once
                         if columns and pos + base >= retry_columns:  # clean stretches as columns
@@ -170,6 +171,8 @@ class TlogReader:
                                     out = []
                                 yield cb
                                 continue
+                        if rev is None:
+                            rev, revm = _reversed_from(buf, pos)
                         pos, last_ts = decoder.feed_tlog(buf, rev, pos, last_ts, counts, out, batch_size)
                         if len(out) >= batch_size:
                             yield out
@@ -178,6 +181,8 @@ class TlogReader:
                     # The common case inline (one record), as _next_record finds it: a whole record at pos
                     # whose frame's CRC verifies (or whose message id is unknown), i.e. what
                     # frame_length and frame_crc_ok say, computed in place.
+                    if rev is None:
+                        rev, revm = _reversed_from(buf, pos)
                     fs = pos + _TS_LEN
                     end = 0
                     crc: bool | None = False
@@ -250,7 +255,7 @@ class TlogReader:
                     if len(out) >= batch_size:
                         yield out
                         out = []
-                del revm
+                del revm, rev
                 if pos:
                     del buf[:pos]
                     base += pos
@@ -262,6 +267,13 @@ class TlogReader:
             out.extend(decoder.close())
             if out:
                 yield out
+
+
+def _reversed_from(buf: bytearray, pos: int) -> tuple[bytearray, memoryview]:
+    """buf with every byte from pos on bit-reversed (zeros before pos, never read), and a view."""
+    rev = bytearray(pos)
+    rev += buf[pos:].translate(_REV8)
+    return rev, memoryview(rev)
 
 
 def read_tlog(path: str | os.PathLike[str]) -> TlogReader:

@@ -222,7 +222,7 @@ def test_feed_columns_declines_what_it_cannot_take() -> None:
     att.vals = np.zeros((3, 6))
     att.recv_s = np.array([1.0, 1.02, 1.03])
     att.header = np.array([(1, 1, i) for i in range(3)])
-    batch = ColumnBatch([(columns.K_ATTITUDE, i) for i in range(3)], cols, [])
+    batch = ColumnBatch(np.full(3, columns.K_ATTITUDE), np.arange(3), cols, [])
     before = est.summary()
     assert est.feed_columns(batch) is None
     assert est.summary() == before
