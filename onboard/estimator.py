@@ -372,9 +372,10 @@ class Estimator:
 
         The events are the records that take steps (triggers) and the records fed one by one
         (``extra``: heartbeats and the like, which change no stream). A stream record is a
-        trigger when floor(t / period + 1e-9) exceeds that of every stream record before it:
-        after each step, next_k is that value + 1 (_flush_to), so feed's test
-        ``floor(...) >= next_k`` holds exactly there. Between events nothing reads the
+        trigger when floor(t / period + 1e-9) exceeds that of every stream record before it
+        and next_k - 1 (next_k: the next step, carried from before the batch; none: the first
+        stream record triggers): after each step, next_k is that value + 1 (_flush_to), so
+        feed's test ``floor(...) >= next_k`` holds exactly there. Between events nothing reads the
         streams, so each is brought up to its newest sample before the event at once: its
         time, its period EMA (feed's recursion, over the batch beforehand), its health
         (every sample, in order: StreamHealth.accepted_many), VFR_HUD's airspeed."""

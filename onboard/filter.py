@@ -31,6 +31,7 @@ from onboard.gain_file import N_WIND, GainFile, block_rigid_body_indices
 
 #: steps per block of step_many's lifted recursion (a power of two: Φ^L by squaring)
 _LIFT = 16
+assert _LIFT & (_LIFT - 1) == 0
 
 
 @dataclass(frozen=True)
@@ -184,11 +185,13 @@ class WindFilter:
     def step_many(self, uy: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """:meth:`step_ned` for k steps at once: ``uy`` (k, n_u + n_y) holds [Δu; Δy] of each
         (finite, checked by the caller). The recursion, x_{i+1} = Φ x_i + G uy_i with
-        G = [Γ_u Γ_y] (Eq. (42)), and its outputs z_i = O_z x_i ([R Z_0; √⟨φ_j²⟩ R Z_j],
+        G = [Γ_u Γ_y] (Eq. (42)), and its outputs z_{i+1} = O_z x_{i+1} ([R Z_0; √⟨φ_j²⟩ R Z_j],
         Eq. (41c)), are taken L = _LIFT steps per product (the lifted system)::
 
             x_{b+1} = Φ^L x_b + [Φ^{L-1} G ... Φ G  G] u_b
             z_{b,m} = O_z Φ^m x_b + Σ_{j<m} O_z Φ^{m-1-j} G uy_{b,j},   m = 1..L
+
+        where z_{b,m} = O_z x after the m-th step of block b (its output, as step_ned's)
 
         with u_b the L inputs of block b stacked: one matrix-vector product per L steps, the
         outputs of every block in two matrix products; the last k mod L steps one by one. The

@@ -53,7 +53,7 @@ _MAX_WINDOW = 1 << 18  # bytes framed at once by _frame
 
 @dataclass(eq=False)
 class StreamColumns:
-    """One kind's records of a batch, as lists (Python numbers, as the record fields)."""
+    """One kind's records of a batch, as arrays (their values: the record fields')."""
 
     t_us: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, np.int64))  # time_boot_us
     # the record's other fields, one column each, as float64 (exact for the float32 and integer
@@ -247,10 +247,10 @@ def _frame(
 ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.int64]]:
     """Record starts, frame ends and message ids of the whole, unsigned records from pos.
 
-    For every offset of a window of the buffer at once: where the record starting there would
-    end (a MAVLink2 frame without incompatibility flags, or a MAVLink1 frame; -1 for neither
-    or past the buffer); then the chain of records from pos is followed through that array,
-    window after window (the first one small: a log with frequent faults costs little)."""
+    For the offsets of a window of the buffer whose frame byte is a start marker, at once:
+    where the record starting there ends (a MAVLink2 frame without incompatibility flags, or
+    a MAVLink1 frame, whole in the buffer); then the chain of records from pos through them
+    (_walk), window after window (the first one small: a log with frequent faults costs little)."""
     n = len(buf)
     starts: list[NDArray[np.intp]] = []  # per window
     ends: list[NDArray[np.intp]] = []
@@ -340,7 +340,7 @@ def _walk(
     if n > limit:  # (max_frames reached)
         return path[:limit], int(tgt[path[limit - 1]]), False
     i = int(tgt[path[n - 1]])
-    return path[:n], i, i < m
+    return path[:n], i, i < m and n < limit  # (limit records taken: not broken, as one at a time)
 
 
 class _Plan:
@@ -361,7 +361,7 @@ class _Plan:
         self.starts, self.ends, self.mids = starts, ends, mids
         n = len(starts)
         st = starts
-        fs = st + _TS_LEN
+        fs = starts + _TS_LEN
         flen = ends - fs
         self.flen = flen
         v2 = view[fs] == _MAGIC_V2
@@ -384,7 +384,7 @@ class _Plan:
             length = int(flen[i0])
             msgid = int(mids[i0])
             f0 = fs[idx]
-            # the CRC span (after the marker, before the CRC), gathered with int32 indices
+            # the CRC span (after the marker, before the CRC)
             body = _rows(view, f0 + 1, length - 3)
             stored = view[f0 + length - 2].astype(np.uint32) | (view[f0 + length - 1].astype(np.uint32) << 8)
             bad = np.flatnonzero(crc_many(body, d._mav.mavlink_map[msgid].crc_extra) != stored)
@@ -401,7 +401,9 @@ class _Plan:
             if fast.convert is None:
                 continue  # verified and counted only
             h = hot.get(msgid)
-            if h is None or fast.dtype is None:  # (every converted fast message is hot)
+            if h is None or fast.dtype is None or (h.kind < 0 and msgid not in dec.count_only):
+                # (every converted fast message is hot; a checked-only one that is to be built
+                # has no column: the batch ends before it, the per-record paths build it)
                 n_take = min(n_take, i0)
                 continue
             head = _HEADER_V2 if v2[i0] else _HEADER_V1

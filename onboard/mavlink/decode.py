@@ -783,10 +783,10 @@ class Decoder:
         unsigned, of a message in ``_FAST`` and whose CRC verifies is decoded as
         ``feed_frame_at`` decodes it, its records appended to ``out``, and counted in the
         reader's ``counts`` (``tlog_records``, ``tlog_time_backwards``; ``last_ts`` is the
-        previous record's time). ``rev`` is ``buf`` with every byte bit-reversed (the CRC).
-        Stops at the first record that is not such a one (left for the general path), at
-        the end of ``buf``, or once ``out`` holds ``limit`` records. Returns (position of
-        the next record, its predecessor's time)."""
+        previous record's time). ``rev`` is ``buf`` with every byte from ``pos`` on
+        bit-reversed (the CRC). Stops at the first record that is not such a one (left for
+        the general path), at the end of ``buf``, or once ``out`` holds ``limit`` records.
+        Returns (position of the next record, its predecessor's time)."""
         if self._buf or self._key is not None:
             return pos, last_ts
         n = len(buf)

@@ -100,12 +100,14 @@ def test_whole_array_checks_equal_the_converters(msgid: int) -> None:
     )
 
 
-def _read(log: Path, cols: bool) -> tuple[list[Received], int, dict[str, list[float]], Any, Any, int]:
+def _read(
+    log: Path, cols: bool, count_only: frozenset[str] = COUNT_ONLY_MESSAGES
+) -> tuple[list[Received], int, dict[str, list[float]], Any, Any, int]:
     reader = read_tlog(log)
     items: list[Received] = []
     skipped = n_batches = 0
     times: dict[str, list[float]] = {}
-    for b in reader.replay_batches(256, COUNT_ONLY_MESSAGES, columns=cols):
+    for b in reader.replay_batches(256, count_only, columns=cols):
         if isinstance(b, ColumnBatch):
             n_batches += 1
             items.extend(b.records())
@@ -143,6 +145,10 @@ def test_columns_equal_the_per_record_decoder(tmp_path: Path) -> None:
         assert b[0] == a[0] and len(a[0]) > 1000
         assert b[1:5] == a[1:5]
         assert b[5] >= min_batches and a[5] == 0
+    # nothing count-only: the checked-only messages (ATTITUDE_QUATERNION, GLOBAL_POSITION_INT,
+    # SYSTEM_TIME) are built, by the per-record paths (they have no column)
+    a, b = _read(tmp_path / "f.tlog", False, frozenset()), _read(tmp_path / "f.tlog", True, frozenset())
+    assert b[0] == a[0] and b[1:5] == a[1:5] and a[1] == 0
 
 
 def _replay(log: Path, gain_name: str | None, cols: bool) -> tuple[list[EstimateRow], dict[str, Any]]:
@@ -314,6 +320,16 @@ def _walk_reference(nxt: np.ndarray, m: int, limit: int) -> tuple[list[int], int
         if i >= m:
             return rel, i, False
     return rel, i, False
+
+
+def test_walk_taking_exactly_limit_records_is_not_broken() -> None:
+    """The limit reached at an offset without a frame: not broken (the one-at-a-time walk's
+    answer; the framing stops for the limit, not for a fault)."""
+    nxt = np.full(100, -1, dtype=np.int32)
+    nxt[0], nxt[5] = 5, 10
+    cand = np.flatnonzero(nxt >= 0)
+    path, i_next, broken = columns._walk(cand, nxt[cand].astype(np.intp), 100, 2)
+    assert (cand[path].tolist(), i_next, broken) == _walk_reference(nxt, 100, 2) == ([0, 5], 10, False)
 
 
 def test_walk_equals_the_record_by_record_walk() -> None:
