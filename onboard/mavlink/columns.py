@@ -360,23 +360,21 @@ class _Plan:
 
         self.starts, self.ends, self.mids = starts, ends, mids
         n = len(starts)
-        st = starts
         fs = starts + _TS_LEN
         flen = ends - fs
         self.flen = flen
         v2 = view[fs] == _MAGIC_V2
-        self.ts = _rows(view, st, _TS_LEN).view(">u8").ravel().astype(np.uint64)
+        self.ts = _rows(view, starts, _TS_LEN).view(">u8").ravel().astype(np.uint64)
         seq_off = np.where(v2, 4, 2)
         self.seq = view[fs + seq_off].astype(np.int64)
         self.sysid = view[fs + seq_off + 1].astype(np.int64)
         self.compid = view[fs + seq_off + 2].astype(np.int64)
         n_take = n
-        mid = mids
         self.fields: dict[
             int, tuple[NDArray[np.intp], list[NDArray[Any]]]
         ] = {}  # msgid: (rows, picked fields)
         self.rare: list[tuple[int, Any]] = []  # (row, record) of messages outside _FAST
-        key = (mid << 10 | flen) * 2 + v2
+        key = (mids << 10 | flen) * 2 + v2
         order = np.argsort(key, kind="stable")
         bounds = np.flatnonzero(np.diff(key[order])) + 1
         for idx in np.split(order, bounds):
