@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from onboard.filter import WindFilter
 from onboard.frames import (
@@ -327,7 +328,8 @@ class Estimator:
         cols = batch.cols
         streams = [self._streams[k] for k in ("attitude", "position", "actuators", "rates")]
         healths = [self._health.get(k) for k in ("attitude", "position", "actuators", "rates")]
-        secs = [(c.t_us * 1e-6).tolist() for c in cols[:K_VFR]]  # t_us * 1e-6, as feed
+        secs_a = [np.multiply(c.t_us, 1e-6, dtype=np.float64) for c in cols[:K_VFR]]  # t_us * 1e-6, as feed
+        secs = [a.tolist() for a in secs_a]
         newest = [-1, -1, -1, -1]  # index of each stream's newest sample in this batch (-1: before it)
         built = [-1, -1, -1, -1]
         rows: list[EstimateRow] = []
@@ -350,7 +352,7 @@ class Estimator:
                 emit(ready)
 
         try:
-            self._feed_columns(batch, streams, healths, secs, newest, built, rows, hand_over)
+            self._feed_columns(batch, streams, healths, secs_a, secs, newest, built, rows, hand_over)
             hand_over()
         finally:
             self._deferred = None
@@ -365,10 +367,11 @@ class Estimator:
 
     def _feed_columns(
         self, batch: ColumnBatch, streams: list[_Stream], healths: list[StreamHealth | None],
-        secs: list[list[float]], newest: list[int], built: list[int], rows: list[EstimateRow],
-        hand_over: Callable[[], None],
+        secs_a: list[NDArray[np.float64]], secs: list[list[float]], newest: list[int], built: list[int],
+        rows: list[EstimateRow], hand_over: Callable[[], None],
     ) -> None:  # fmt: skip
-        """feed_columns' loop (see there), over events instead of records.
+        """feed_columns' loop (see there), over events instead of records (secs_a: each stream's
+        sample times, s; secs: the same as lists).
 
         The events are the records that take steps (triggers) and the records fed one by one
         (``extra``: heartbeats and the like, which change no stream). A stream record is a
@@ -387,7 +390,7 @@ class Estimator:
         pos = [np.flatnonzero(kinds == k) for k in range(K_EXTRA + 1)]  # each kind's records, in order
         t_all = np.full(kinds.size, -np.inf)
         for k in range(K_VFR):
-            t_all[pos[k]] = cols[k].t_us[index[pos[k]]] * 1e-6  # (secs[k], as feed: t_us * 1e-6)
+            t_all[pos[k]] = secs_a[k][index[pos[k]]]
         k_all = np.floor(t_all / period + 1e-9)
         before = np.empty_like(k_all)  # the largest step index of the stream records before each
         before[0] = -np.inf if self._next_k is None else self._next_k - 1

@@ -43,7 +43,6 @@ _TS = struct.Struct(">Q")  # the receive time: big-endian uint64, µs since the 
 _MAX_TS_STEP_US = 86_400 * 1_000_000  # resync: a record within a day of the last good one
 _CHUNK = 1 << 20
 _MAGIC_RE = re.compile(b"[\xfd\xfe]")
-_MAGICS = (MAGIC_V1, MAGIC_V2)
 _ITER_BATCH = 64  # records per batch behind the record-by-record iterator
 _COLUMNS_CHUNKS = 2  # a columnar replay reads this many chunks at a time
 _COLUMNS_BACK_OFF = 16 * 1024  # bytes: the first back-off after a columnar miss (doubles)
