@@ -30,7 +30,7 @@ _REPLAY = """
 import sys
 from onboard.cli import load_gain
 from onboard.estimator import Estimator
-from onboard.mavlink.columns import ColumnBatch
+from onboard.fastpath.columns import ColumnBatch
 from onboard.pipeline import COUNT_ONLY_MESSAGES
 from onboard.sinks.csv_sink import CsvSink
 from onboard.sources.tlog import read_tlog

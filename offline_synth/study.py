@@ -118,32 +118,15 @@ def replay(
 ) -> tuple[FilterTrace, list[SegmentData]]:
     """Run onboard's Estimator (the runtime's front end and filter step) over the records.
 
-    With `record`, the (du, dy) of every filter step are captured (the filter's `step_ned` is
-    wrapped on this instance only) and returned per segment.
+    With `record`, the (du, dy) of every filter step are captured (the estimator's public
+    observer, onboard.estimator.FilterStepInput) and returned per segment.
     """
     from onboard.config import OnboardConfig, estimator_config
-    from onboard.estimator import Estimator
+    from onboard.estimator import Estimator, FilterStepInput
 
-    est = Estimator(gain, estimator_config(OnboardConfig().estimator))
-    steps: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, float]] = []
-    if record:
-        inner = est.filter.step_ned
-
-        def step(du: Any, dy: Any) -> Any:
-            seg = est._segment  # the segment the estimator is stepping in (read only)
-            assert seg is not None
-            steps.append(
-                (
-                    est.counters.segments,
-                    np.array(du, dtype=float),
-                    np.array(dy, dtype=float),
-                    seg.R_ned_from_track,
-                    seg.psi_s,
-                )
-            )
-            return inner(du, dy)
-
-        est.filter.step_ned = step  # type: ignore[method-assign]
+    steps: list[FilterStepInput] = []
+    est = Estimator(gain, estimator_config(OnboardConfig().estimator),
+                    observer=steps.append if record else None)  # fmt: skip
     rows = est.feed_many(records)
     n = len(rows)
     boot = np.array([math.nan if r.time_usec is None else r.time_usec * 1e-6 for r in rows]).reshape(n)
@@ -159,7 +142,7 @@ def replay(
         vboot = boot[valid]
         if len(steps) != vboot.size:  # pragma: no cover - the estimator steps once per valid row
             raise ConfigError("internal: recorded filter steps do not match the valid rows")
-        ids = np.array([s[0] for s in steps])
+        ids = np.array([s.segment for s in steps])
         for sid in np.unique(ids):
             sel = np.flatnonzero(ids == sid)
             first = steps[sel[0]]
@@ -167,10 +150,10 @@ def replay(
                 SegmentData(
                     int(sid),
                     vboot[sel],
-                    np.stack([steps[i][1] for i in sel]),
-                    np.stack([steps[i][2] for i in sel]),
-                    first[3],
-                    math.degrees(first[4]) % 360.0,
+                    np.array([steps[i].du for i in sel], dtype=float),
+                    np.array([steps[i].dy for i in sel], dtype=float),
+                    first.R_ned_from_track,
+                    math.degrees(first.psi_s_rad) % 360.0,
                 )
             )
     return trace, segs

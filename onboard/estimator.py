@@ -43,7 +43,7 @@ from onboard.frames import (
     wrap_pi,
 )
 from onboard.gain_file import GainFile
-from onboard.mavlink.columns import (
+from onboard.fastpath.columns import (
     K_ACTUATORS,
     K_ATTITUDE,
     K_EXTRA,
@@ -114,6 +114,21 @@ class EstimatorConfig:
     expected_rate_hz: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class FilterStepInput:
+    """What one filter step is fed (the estimator's public observer, `Estimator(observer=...)`):
+    the perturbations du (4) and dy (n_y) in the segment's track frame, the segment's index
+    (counters.segments at the step), its rotation R_ned_from_track and heading psi_s (rad), and
+    the autopilot time of the step."""
+
+    segment: int
+    time_usec: int
+    du: tuple[float, ...]
+    dy: tuple[float, ...]
+    R_ned_from_track: NDArray[np.float64]
+    psi_s_rad: float
+
+
 @dataclass
 class Counters:
     records: int = 0
@@ -174,8 +189,14 @@ class _Deferred:
 class Estimator:
     """Feed `Received` records; get the EstimateRows of the steps they complete."""
 
-    def __init__(self, gain: GainFile, cfg: EstimatorConfig | None = None) -> None:
+    def __init__(
+        self, gain: GainFile, cfg: EstimatorConfig | None = None,
+        observer: Callable[[FilterStepInput], None] | None = None,
+    ) -> None:
+        """`observer`, if given, is called with the FilterStepInput of every filter step, in
+        order, before the step (the study records (du, dy) per segment with it)."""
         self.gain = gain
+        self._observer = observer
         self.cfg = cfg or EstimatorConfig()
         self.filter = WindFilter(gain)
         self.period_s = 1.0 / gain.meta.rate_hz
@@ -805,6 +826,9 @@ class Estimator:
             self.counters.bad_values += 1
             return self._invalid(t, "non-finite measurement")
         self.counters.valid_steps += 1
+        if self._observer is not None:
+            self._observer(FilterStepInput(self.counters.segments, round(t * 1e6), tuple(du), tuple(dy),
+                                           seg.R_ned_from_track, seg.psi_s))  # fmt: skip
         d = self._deferred
         if d is not None:  # (feed_columns: the filter steps of a batch at once)
             d.uy += du

@@ -19,7 +19,7 @@ Decisions (issue #5 items 2 and 5):
   instead: a file can wait, so a replay never drops.
 * **File sinks** (CSV, JSON lines) are written synchronously in the estimator task and
   flushed per row by the sinks: they are fast, and a row must never be lost to a queue.
-  A tlog replay's clean stretches come as columns (:class:`~onboard.mavlink.columns.ColumnBatch`,
+  A tlog replay's clean stretches come as columns (:class:`~onboard.fastpath.columns.ColumnBatch`,
   ``Estimator.feed_columns``): their rows come in bursts of at most ~500 filter steps,
   written with one ``write_many`` each. If one fails (disk full, closed stdout) the run stops
   with :class:`OutputError`.
@@ -57,7 +57,7 @@ from typing import Any, Protocol, TextIO, runtime_checkable
 
 from onboard.errors import OnboardError
 from onboard.estimator import Estimator
-from onboard.mavlink.columns import ColumnBatch
+from onboard.fastpath.columns import ColumnBatch
 from onboard.records import (
     Attitude,
     AttitudeQuaternion,
@@ -345,7 +345,7 @@ class PipelineConfig:
     intake_batches: int = 256
     sink_rows: int = 1024
     replay_batch: int = 256
-    # a tlog replay takes the log's clean stretches as columns (onboard.mavlink.columns): the
+    # a tlog replay takes the log's clean stretches as columns (onboard.fastpath.columns): the
     # same rows, several times faster; False: record by record (tests compare the two)
     replay_columns: bool = True
     rate_window_s: float = 5.0

@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as _mav
 
-from onboard.mavlink.vectorized import struct_dtype
+from onboard.fastpath.vectorized import struct_dtype
 from onboard.records import (
     ActuatorOutputs,
     Attitude,
@@ -1054,7 +1054,7 @@ class Decoder:
 
     def _record_of_verified(self, frame: bytes) -> Record | None:
         """The record :meth:`_decode_verified` makes of an unsigned frame whose CRC verified,
-        without any bookkeeping (onboard.mavlink.columns); None where it would make none."""
+        without any bookkeeping (onboard.fastpath.columns); None where it would make none."""
         msgid = _msgid_of(frame)
         try:
             msg = self._message_fields(bytearray(frame), msgid, False)

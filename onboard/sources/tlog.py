@@ -25,7 +25,7 @@ from collections.abc import Collection, Iterator
 from pathlib import Path
 
 from onboard.errors import LogError
-from onboard.mavlink.columns import ColumnBatch, decode_columns
+from onboard.fastpath.columns import ColumnBatch, decode_columns
 from onboard.mavlink.decode import (
     _CRC_EXTRA_REV,
     _MSG_NAMES,
@@ -95,7 +95,7 @@ class TlogReader:
         (``skipped``). Each batch also carries the rate-meter time of each of its records,
         skipped or not (:class:`~onboard.records.ReplayBatch`). Iterating the batches' items
         gives what iterating the reader gives, less the skipped records. With ``columns``, the
-        clean stretches of the log come as :class:`~onboard.mavlink.columns.ColumnBatch`
+        clean stretches of the log come as :class:`~onboard.fastpath.columns.ColumnBatch`
         instead (``records()`` gives their items), each with its own skipped count and rate times.
         """
         self._decoder = decoder = Decoder()

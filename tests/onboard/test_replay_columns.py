@@ -1,4 +1,4 @@
-"""The columnar tlog replay (onboard.mavlink.columns, Estimator.feed_columns) gives what the
+"""The columnar tlog replay (onboard.fastpath.columns, Estimator.feed_columns) gives what the
 record-by-record replay gives.
 
 References: pymavlink's ``x25crc`` for the whole-array CRC; ``struct.unpack`` for the numpy
@@ -25,10 +25,10 @@ from pymavlink.generator.mavcrc import x25crc
 
 from onboard.cli import load_gain
 from onboard.estimator import Estimator
-from onboard.mavlink import columns
-from onboard.mavlink.columns import ColumnBatch
+from onboard.fastpath import columns
+from onboard.fastpath.columns import ColumnBatch
 from onboard.mavlink.decode import _FAST, _Reject
-from onboard.mavlink.vectorized import crc_many, struct_dtype
+from onboard.fastpath.vectorized import crc_many, struct_dtype
 from onboard.pipeline import COUNT_ONLY_MESSAGES, Pipeline, PipelineConfig
 from onboard.records import Received
 from onboard.sinks.base import EstimateRow, invalid_step_row, step_row

@@ -7,7 +7,7 @@ as columns (:class:`ColumnBatch`), never building a per-frame object:
 
 1. framing: each record's 8-byte big-endian receive time and frame (MAVLink2 without
    incompatibility flags, or MAVLink1), of a message id of the dialect, whole in the buffer;
-2. per (start marker, message id, length), all at once (:mod:`onboard.mavlink.vectorized`):
+2. per (start marker, message id, length), all at once (:mod:`onboard.fastpath.vectorized`):
    the CRC (with the message's CRC_EXTRA), the payload unpacked (zero-padded when trimmed),
    and the range checks of the record converters (``_fast_*`` in decode.py: the same limits;
    NaN fails every comparison);
@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from onboard.mavlink.vectorized import crc_many
+from onboard.fastpath.vectorized import crc_many
 from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, VfrHud
 
 if TYPE_CHECKING:
