@@ -10,7 +10,7 @@ Without --logs it takes the five real logs of ../shared/data/real and every *.tl
 (put the 600 s and 120 s sitl tlogs and a demo flight's tlog there first; `sitl fly` makes them).
 
 `compare` replays the same logs with the code as it is now and prints, per log, whether the CSV,
-JSON lines and summary are byte-identical, else the largest numeric difference of the CSV and
+JSON lines and summary (less its wall time and output paths) are byte-identical, else the largest numeric difference of the CSV and
 JSON-lines fields and the first differing line. Exit 0 when every log is byte-identical or within
 --tol (default 1e-12) with the same non-numeric fields, 1 otherwise.
 """
@@ -94,6 +94,14 @@ def _max_diff(a: str, b: str) -> float:
     return worst
 
 
+def _normalized_summary(text: str, out: Path) -> str:
+    if not text:
+        return text
+    s = json.loads(text.replace(str(out), "OUT"))
+    s.pop("elapsed_s", None)
+    return json.dumps(s, sort_keys=True)
+
+
 def save(d: Path, logs: list[Path]) -> int:
     manifest = []
     for i, log in enumerate(logs):
@@ -119,6 +127,8 @@ def compare(d: Path, tol: float, tag: str) -> int:
             a_p, b_p = d / m["dir"] / name, new / name
             a = a_p.read_text() if a_p.exists() else ""
             b = b_p.read_text() if b_p.exists() else ""
+            if name == "summary.json":  # the run's own: its wall time and output paths
+                a, b = _normalized_summary(a, d / m["dir"]), _normalized_summary(b, new)
             if a == b:
                 parts.append(f"{name} identical")
                 continue
