@@ -30,7 +30,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from offline_synth.report import TABLE3
-from offline_synth.study import StudyConfig, run_study
+from study.config import StudyConfig
+from study.run import run_study
 
 CASES: dict[str, dict[str, Any]] = {
     "paper3": {"label": "paper's 3 entries (7,7 9,7 11,7)", "order": 2, "solver": "dense"},
@@ -89,23 +90,17 @@ def gain_row(case_dir: Path, gain_path: str) -> str:
     filter step over the same results segment, against that case's Monte Carlo of the nominal
     filter (the same draws: the Monte Carlo depends on the uncertain set and the seed, not on p)."""
     from offline_synth.airframe import load_airframe
-    from offline_synth.study import (
-        _read_records,
-        longest_segment,
-        pct_reduction,
-        replay,
-        run_on_segment,
-        synth_config,
-        var_metrics,
-    )  # fmt: skip
     from offline_synth.synth import synthesize_gain
     from onboard.gain_file import read_gain_file
+    from study.config import synth_config
+    from study.metrics import pct_reduction, var_metrics
+    from study.segments import longest_segment, read_records, replay, run_on_segment
 
     r = json.loads((case_dir / "report.json").read_text())
     c = r["config"]
     scfg = StudyConfig(out_dir=str(case_dir), sitl="passes")
     nom = synthesize_gain(load_airframe(None), synth_config(scfg, "blockwise", nominal=True))
-    _, segs = replay(_read_records(str(case_dir / "flight.tlog")), nom.gain, record=True)
+    _, segs = replay(read_records(str(case_dir / "flight.tlog")), nom.gain, record=True)
     seg = longest_segment(segs)
     if seg.boot_s.size != r["segment"]["steps"]:  # pragma: no cover - another flight
         raise SystemExit(f"{case_dir}: the replayed segment is not the case's")

@@ -35,13 +35,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
-from offline_synth.study import (
+from study.report import truth_check_markdown
+from study.truth import (
     CONDITIONS,
     TRUTH_DESCRIPTION,
     TruthCheckConfig,
     summarize_paired,
     summarize_truth,
-    truth_check_markdown,
     truth_flights,
     truth_verdict,
 )

@@ -10,6 +10,8 @@ from collections.abc import Callable, Sequence
 from offline_synth.errors import WindGpcSynthError
 
 Handler = Callable[[argparse.Namespace], int]
+# commands that moved out of offline_synth: one line pointing to where they went, exit status 2
+MOVED = {"study": "python -m study"}
 
 
 def _cmd_linearize(args: argparse.Namespace) -> int:
@@ -30,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m offline_synth",
         description="Offline part of windgpc: airframe model, trim, linearization with parameter "
-        "uncertainty, gPC Galerkin system, H-infinity gain synthesis and studies.",
+        "uncertainty, gPC Galerkin system and H-infinity gain synthesis (the paper's study is "
+        "`python -m study`).",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -45,80 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(handler=_cmd_linearize)
     _add_synth(sub)
-    _add_study(sub)
     return parser
-
-
-def _add_study(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser(
-        "study",
-        help="the paper's study on a flight: Table 4 and Figs. 3, 5-8 (nominal vs gPC H-infinity)",
-        description="Synthesize the nominal and gPC H-infinity filters (or re-derive given gain "
-        "files), run the flight through onboard's front end, Monte Carlo the nominal filter over "
-        "xi (Eq. 55) with its gPC analysis as a cross-check, run the gPC filters once, and write "
-        "DIR/report.md, DIR/report.json and the PNG figures. See offline_synth/study.py.",
-    )
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--flight", metavar="LOG", help="a .tlog or .ulg flight log")
-    src.add_argument("--sitl", metavar="SCENARIO", help="fly this sitl scenario (passes, box, loiter)")
-    p.add_argument("--truth", metavar="CSV", help="with --flight: its sitl truth CSV (mean-wind error)")
-    p.add_argument("--seed", type=int, default=1, help="sitl seed and Monte Carlo seed (default 1)")
-    p.add_argument("--duration", type=float, default=300.0, help="sitl flight seconds (default 300)")
-    p.add_argument("--params", default="sampled", choices=("sampled", "nominal"),
-                   help="sitl truth coefficients: a Table 5 draw (default) or nominal")  # fmt: skip
-    p.add_argument("--samples", type=int, default=1000, help="Monte Carlo draws (default 1000)")
-    unc = p.add_mutually_exclusive_group()
-    unc.add_argument("--uncertain", nargs="+", metavar="ROW,COL",
-                     help="uncertain A entries, 1-based (default: 7,7 9,7 11,7 as in the paper)")  # fmt: skip
-    unc.add_argument("--uncertain-params", metavar="NAMES",
-                     help="instead: uncertain Table 5 coefficients, comma separated (e.g. CX0,CZ0,Cm0), "
-                     "or 'all' (correlated A and B entries)")  # fmt: skip
-    p.add_argument("--order", type=int, default=2, help="gPC order p (default 2)")
-    p.add_argument("--solver", default="dense", choices=("dense", "structured"),
-                   help="gPC synthesis Riccati solver: dense, or structured (blockwise only; for "
-                   "hundreds to thousands of states, e.g. 14 entries at p = 2)")  # fmt: skip
-    p.add_argument("--formulation", default="blockwise", choices=("exact", "eps", "blockwise"),
-                   help="the gPC filter of the figures and truth check (Table 4 shows all 3)")  # fmt: skip
-    p.add_argument("--gain-nominal", metavar="FILE", help="use this nominal gain file")
-    p.add_argument("--gain-gpc", metavar="FILE", help="use this gPC gain file")
-    p.add_argument("--workers", type=int, default=None,
-                   help="Monte Carlo / truth-check processes (--scheduler local: Dask workers, "
-                   "default 2)")  # fmt: skip
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the Monte Carlo and the truth check on Dask distributed: a scheduler address "
-                   "(tcp://HOST:8786), or 'local' for a LocalCluster on 127.0.0.1; same results as "
-                   "without (needs windgpc[dask])")  # fmt: skip
-    p.add_argument("--truth-flights", type=int, default=0, metavar="N",
-                   help="also run the truth check with N sitl flights per condition (slow)")  # fmt: skip
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.set_defaults(handler=_cmd_study)
-
-
-def _cmd_study(args: argparse.Namespace) -> int:
-    from offline_synth.study import StudyConfig, run_study
-    from offline_synth.uncertainty import parse_entries, parse_params
-
-    params = None
-    if args.uncertain_params is not None:
-        text = args.uncertain_params.strip()
-        params = ("all",) if text == "all" else tuple(parse_params(text))
-    cfg = StudyConfig(
-        out_dir=args.out, flight=args.flight, truth=args.truth, sitl=args.sitl, seed=args.seed,
-        duration_s=args.duration, params=args.params, samples=args.samples,
-        uncertain=tuple(parse_entries(args.uncertain)) if args.uncertain else None, order=args.order,
-        formulation=args.formulation, gain_nominal=args.gain_nominal, gain_gpc=args.gain_gpc,
-        workers=args.workers, progress=not args.no_progress, truth_flights=args.truth_flights,
-        uncertain_params=params, solver=args.solver, scheduler=args.scheduler,
-    )  # fmt: skip
-    r = run_study(cfg)
-    t = r["table4"][cfg.formulation]
-    print(
-        f"study {args.out}: report.md, report.json, {len(r['figures'])} figures; "
-        f"{cfg.formulation} w_N avg variance {t['nominal']['avg'][0]:.4g} -> {t['gpc']['avg'][0]:.4g} "
-        f"({t['pct_reduction']['avg'][0]:.1f} % reduction); total {r['timing_s']['total']:.1f} s"
-    )
-    return 0
 
 
 def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -265,8 +195,14 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    given = sys.argv[1:] if argv is None else list(argv)
+    if given and given[0] in MOVED:
+        new = MOVED[given[0]]
+        print(f"offline_synth: error: '{given[0]}' moved out of offline_synth: run `{new}` with the "
+              f"same options (see {new} --help)", file=sys.stderr)  # fmt: skip
+        return 2
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(given)
     handler: Handler = args.handler
     try:
         return handler(args)

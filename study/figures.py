@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import ModuleType
 
 import numpy as np
 
@@ -35,7 +35,7 @@ class StudyFigureData:
     truth_total: np.ndarray | None = None
 
 
-def _plt() -> Any:
+def _plt() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -48,11 +48,12 @@ def write_study_figures(d: StudyFigureData, out_dir: str | Path) -> list[dict[st
     """Write the five figures; return [{file, caption}]."""
     plt = _plt()
     out = Path(out_dir)
-    figs: list[dict[str, str]] = []
-    t = d.t_s
-    comp = d.components
+    return [_fig3(plt, d, out), _fig5(plt, d, out), *(_fig_var(plt, d, out, i) for i in range(3))]
 
-    # Fig. 3: MC of the nominal filter
+
+def _fig3(plt: ModuleType, d: StudyFigureData, out: Path) -> dict[str, str]:
+    """Fig. 3: Monte Carlo trajectories of the nominal filter, mean, +-2 sigma, truth."""
+    t = d.t_s
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for i, ax in enumerate(axes):
         for tr in d.trajectories:
@@ -81,15 +82,16 @@ def write_study_figures(d: StudyFigureData, out_dir: str | Path) -> list[dict[st
     fig.tight_layout()
     fig.savefig(out / "fig3_mc_nominal.png", dpi=110)
     plt.close(fig)
-    figs.append(
-        {
-            "file": "fig3_mc_nominal.png",
-            "caption": "Monte Carlo trajectories of the nominal filter's "
-            "wind estimates (N, E, D) over ξ, MC mean and ±2σ band, truth wind where simulated (Fig. 3).",
-        }
-    )
+    return {
+        "file": "fig3_mc_nominal.png",
+        "caption": "Monte Carlo trajectories of the nominal filter's "
+        "wind estimates (N, E, D) over ξ, MC mean and ±2σ band, truth wind where simulated (Fig. 3).",
+    }
 
-    # Fig. 5: mean winds
+
+def _fig5(plt: ModuleType, d: StudyFigureData, out: Path) -> dict[str, str]:
+    """Fig. 5: the mean wind of the nominal filter (MC) and of one run of the gPC filter."""
+    t = d.t_s
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for i, ax in enumerate(axes):
         ax.plot(t, d.mc_mean[:, i], color="tab:blue", lw=1.4, label="H∞ nom: MC mean")
@@ -104,44 +106,42 @@ def write_study_figures(d: StudyFigureData, out_dir: str | Path) -> list[dict[st
     fig.tight_layout()
     fig.savefig(out / "fig5_mean_wind.png", dpi=110)
     plt.close(fig)
-    figs.append(
-        {
-            "file": "fig5_mean_wind.png",
-            "caption": "Mean wind of the nominal filter (MC mean) and of "
-            "one run of the gPC filter, with the truth's low-passed wind (Fig. 5).",
-        }
-    )
+    return {
+        "file": "fig5_mean_wind.png",
+        "caption": "Mean wind of the nominal filter (MC mean) and of "
+        "one run of the gPC filter, with the truth's low-passed wind (Fig. 5).",
+    }
 
-    # Figs. 6-8: variance of each component
-    for i, num in enumerate((6, 7, 8)):
-        fig, ax = plt.subplots(figsize=(9, 4))
-        ax.plot(t, d.mc_var[:, i], color="tab:blue", lw=1.6, label="H∞ nom: Monte Carlo")
-        ax.plot(t, d.ga_var[:, i], color="tab:cyan", lw=1.0, ls="--", label="H∞ nom: gPC analysis")
-        ax.plot(t, d.gpc_var[:, i], color="tab:red", lw=1.4, label=f"{d.gpc_label}: reported")
-        for (name, v), c in zip(d.other_var.items(), ("tab:green", "tab:purple", "tab:orange")):
-            ax.plot(t, v[:, i], color=c, lw=0.9, ls=":", label=f"gPC H∞ ({name}): reported")
-        peak = max(float(np.max(v[:, i])) for v in (d.mc_var, d.ga_var, d.gpc_var, *d.other_var.values()))
-        if peak < 1e-12:  # the uncertain entries do not reach this component: round-off only
-            ax.set_ylim(-1e-3, 1e-2)
-            ax.text(0.5, 0.5, "no parametric variance in this component (every series < 1e-12 m²/s²):\n"
-                    "the uncertain A entries do not reach it", transform=ax.transAxes, ha="center",
-                    va="center", fontsize=10)  # fmt: skip
-        ax.set_ylabel(f"Var ŵ_{_NAMES[i]} (m²/s²)")
-        ax.set_xlabel("time into the results segment (s)")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-        ax.set_title(
-            f"Fig. {num}: variance of {comp[i]}: MC of the nominal filter and one run of the gPC filter"
-        )
-        fig.tight_layout()
-        name = f"fig{num}_var_{'ned'[i]}.png"
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
-        figs.append(
-            {
-                "file": name,
-                "caption": f"Variance of {comp[i]} over time: Monte Carlo and gPC analysis "
-                f"of the nominal filter, variance reported by the gPC filter(s) (Fig. {num}).",
-            }
-        )
-    return figs
+
+def _fig_var(plt: ModuleType, d: StudyFigureData, out: Path, i: int) -> dict[str, str]:
+    """Figs. 6-8: the variance of component i over time (MC, gPC analysis, what gPC reports)."""
+    t = d.t_s
+    num = 6 + i
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(t, d.mc_var[:, i], color="tab:blue", lw=1.6, label="H∞ nom: Monte Carlo")
+    ax.plot(t, d.ga_var[:, i], color="tab:cyan", lw=1.0, ls="--", label="H∞ nom: gPC analysis")
+    ax.plot(t, d.gpc_var[:, i], color="tab:red", lw=1.4, label=f"{d.gpc_label}: reported")
+    for (name, v), c in zip(d.other_var.items(), ("tab:green", "tab:purple", "tab:orange")):
+        ax.plot(t, v[:, i], color=c, lw=0.9, ls=":", label=f"gPC H∞ ({name}): reported")
+    peak = max(float(np.max(v[:, i])) for v in (d.mc_var, d.ga_var, d.gpc_var, *d.other_var.values()))
+    if peak < 1e-12:  # the uncertain entries do not reach this component: round-off only
+        ax.set_ylim(-1e-3, 1e-2)
+        ax.text(0.5, 0.5, "no parametric variance in this component (every series < 1e-12 m²/s²):\n"
+                "the uncertain A entries do not reach it", transform=ax.transAxes, ha="center",
+                va="center", fontsize=10)  # fmt: skip
+    ax.set_ylabel(f"Var ŵ_{_NAMES[i]} (m²/s²)")
+    ax.set_xlabel("time into the results segment (s)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(
+        f"Fig. {num}: variance of {d.components[i]}: MC of the nominal filter and one run of the gPC filter"
+    )
+    fig.tight_layout()
+    name = f"fig{num}_var_{'ned'[i]}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return {
+        "file": name,
+        "caption": f"Variance of {d.components[i]} over time: Monte Carlo and gPC analysis "
+        f"of the nominal filter, variance reported by the gPC filter(s) (Fig. {num}).",
+    }

@@ -5,7 +5,7 @@
   the draws are made up front from the one Generator, the chunks depend on the draw count only
   and the chunk sums are added in chunk order (offline_synth/analysis.py). Skipped when Dask
   distributed is not installed (the optional extra `windgpc[dask]`).
-- An unreachable scheduler is a one-line error with exit status 2 (offline_synth.cli contract).
+- An unreachable scheduler is a one-line error with exit status 2 (study.cli contract).
 - Uncertain physical coefficients move B as well as A (Eq. 55 has B_A(xi) u): the Monte Carlo
   with those terms agrees with the gPC analysis (an independent route: the Galerkin projection
   of the same B terms, Eq. 36-41), and differs from the A-only answer by far.
@@ -23,10 +23,10 @@ import pytest
 
 from offline_synth import analysis as an
 from offline_synth.airframe import load_airframe
-from offline_synth.cli import main as cli_main
 from offline_synth.hinf import synthesize
 from offline_synth.linearize import linearize
 from offline_synth.synth import SynthConfig, build_design
+from study.cli import main as cli_main
 
 RATE_HZ = 50.0
 
@@ -58,7 +58,7 @@ def test_monte_carlo_on_a_local_dask_cluster_is_bitwise_the_local_result(setup: 
     paper's A(7,7), A(9,7), A(11,7)) in this process and on a 2-process pool; the Dask run must
     equal both exactly (np.array_equal, not a tolerance), variance, mean and jackknife error."""
     pytest.importorskip("distributed")
-    from offline_synth.study import connect_scheduler
+    from study.executors import connect_scheduler
 
     design = build_design(setup["af"], SynthConfig(), setup["lin"])
     fl = setup["flight"]
@@ -87,17 +87,17 @@ def test_monte_carlo_on_a_local_dask_cluster_is_bitwise_the_local_result(setup: 
 
 
 def test_unreachable_scheduler_is_one_line_and_exit_2(tmp_path: Any, capsys: Any) -> None:
-    """CLI contract (offline_synth.cli): a loopback port nobody listens on (bound, then closed)
+    """CLI contract (study.cli): a loopback port nobody listens on (bound, then closed)
     gives one line on stderr, exit status 2, and nothing written."""
     pytest.importorskip("distributed")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    rc = cli_main(["study", "--sitl", "passes", "--scheduler", f"tcp://127.0.0.1:{port}",
+    rc = cli_main(["--sitl", "passes", "--scheduler", f"tcp://127.0.0.1:{port}",
                    "--out", str(tmp_path / "o")])  # fmt: skip
     err = capsys.readouterr().err
     assert rc == 2
-    assert err.count("\n") == 1 and err.startswith("offline_synth: error: cannot reach the Dask scheduler")
+    assert err.count("\n") == 1 and err.startswith("study: error: cannot reach the Dask scheduler")
     assert not (tmp_path / "o").exists()
 
 
@@ -131,7 +131,8 @@ def test_high_order_cross_check_is_lowered_to_the_state_budget() -> None:
     (n_a = 15); the second analysis keeps the highest order <= min(p + 2, 4) within 2 000 states,
     none when that is not above p (3 entries p = 2: p = 4, 525; 14 entries p = 1: p = 2, 1 800;
     14 entries p = 2: p = 3 is 10 200, none; 22 coefficients p = 1: p = 2 is 4 140, none)."""
-    from offline_synth.study import StudyConfig, high_order_for
+    from study.config import StudyConfig
+    from study.montecarlo import high_order_for
 
     def cfg(p: int) -> StudyConfig:
         return StudyConfig(out_dir=".", sitl="passes", order=p)
@@ -152,9 +153,9 @@ def test_high_order_cross_check_is_lowered_to_the_state_budget() -> None:
 def test_bad_study_uncertainty_options_give_one_line_and_exit_2(
     tmp_path: Any, capsys: Any, extra: list[str], needle: str
 ) -> None:
-    """CLI contract (offline_synth.cli): one line on stderr, exit status 2, nothing written."""
-    rc = cli_main(["study", "--sitl", "passes", *extra, "--out", str(tmp_path / "o")])
+    """CLI contract (study.cli): one line on stderr, exit status 2, nothing written."""
+    rc = cli_main(["--sitl", "passes", *extra, "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2
-    assert err.count("\n") == 1 and err.startswith("offline_synth: error:") and needle in err
+    assert err.count("\n") == 1 and err.startswith("study: error:") and needle in err
     assert not (tmp_path / "o").exists()
