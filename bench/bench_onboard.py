@@ -5,8 +5,13 @@
    matvec of the same matrices (Phi x + Gamma_u du + Gamma_y dy, then Z_map x)   goal <= 3x
 2. replay of a 10-minute sitl tlog (``python -m sitl fly --scenario passes --duration 600``)
    through the ``replay`` command's code, in-process (``onboard.cli.main``: tlog reader,
-   decoder, estimator, asyncio pipeline, CSV sink) against pymavlink's bare parse of the
-   same file (``mavutil.mavlink_connection(...).recv_match()`` until the end)  goal >= 0.7x
+   decoder, estimator, asyncio pipeline, CSV sink) against pymavlink's own parser on the
+   same bytes: ``MAVLink.parse_buffer`` (common dialect, robust parsing) fed the tlog's
+   frames in 64 KiB chunks, the 8-byte timestamps stripped beforehand and untimed (fed the
+   whole file, robust parsing takes timestamps for frames and misses some), counting the
+   messages it returns (all the frames: checked)                               goal >= 0.7x;
+   for reference also against ``mavutil.mavlink_connection(...).recv_match()`` until the end
+   (pymavlink's file reader: the same parser plus its per-message bookkeeping, slower);
    and in multiples of real time (flight seconds per replay second)          goal >= 200x
 3. live latency: a real ``python -m onboard run --connect udpin:...`` subprocess fed a
    PX4-like 50 Hz stream over UDP loopback; from sending the datagram that completes a step
@@ -105,6 +110,45 @@ def make_tlog(minutes: float, path: Path) -> None:
                    check=True, capture_output=True)  # fmt: skip
 
 
+def tlog_frames(tlog: Path) -> tuple[bytes, int]:
+    """The MAVLink frames of a tlog, concatenated without their 8-byte timestamps, and their
+    number (MAVLink 2: 10 header + LEN + 2 CRC bytes, + 13 when signed; MAVLink 1: 6 + LEN + 2)."""
+    data = tlog.read_bytes()
+    out = bytearray()
+    i = n = 0
+    while i + 8 < len(data):
+        f = i + 8
+        if data[f] == 0xFD:
+            size = 10 + data[f + 1] + 2 + (13 if data[f + 2] & 0x01 else 0)
+        elif data[f] == 0xFE:
+            size = 6 + data[f + 1] + 2
+        else:
+            raise SystemExit(f"bench: {tlog}: no MAVLink frame at byte {f}")
+        out += data[f:f + size]
+        i, n = f + size, n + 1
+    return bytes(out), n
+
+
+def _pymavlink_parse_buffer(frames: bytes, chunk: int = 65536) -> tuple[int, float, float]:
+    """pymavlink's parser alone: ``MAVLink.parse_buffer`` over the frames; (messages, CPU s, wall s)."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    w0, t0 = time.perf_counter(), _cpu()
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    n = bad = 0
+    for k in range(0, len(frames), chunk):
+        for m in mav.parse_buffer(frames[k:k + chunk]) or ():
+            if m.get_type() == "BAD_DATA":
+                bad += 1
+            else:
+                n += 1
+    cpu, wall = _cpu() - t0, time.perf_counter() - w0
+    if bad:
+        raise SystemExit(f"bench: parse_buffer found {bad} bad frames in the tlog")
+    return n, cpu, wall
+
+
 def _pymavlink_parse(tlog: Path) -> tuple[int, float, float]:
     from pymavlink import mavutil
 
@@ -133,10 +177,13 @@ def bench_replay(tlog: Path, reps: int) -> dict[str, float]:
     for mod in ("onboard.cli", "onboard.pipeline", "onboard.sources.tlog", "onboard.sinks.csv_sink"):
         importlib.import_module(mod)  # before timing (imports are item 4)
 
-    pm_cpu = pm_wall = rp_cpu = rp_wall = float("inf")
-    n = 0
+    frames, n_frames = tlog_frames(tlog)
+    pm_cpu = pm_wall = pb_cpu = pb_wall = rp_cpu = rp_wall = float("inf")
+    n = n_pb = 0
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(reps):  # interleaved, so both see the same machine load
+        for _ in range(reps):  # interleaved, so all three see the same machine load
+            n_pb, c, w = _pymavlink_parse_buffer(frames)
+            pb_cpu, pb_wall = min(pb_cpu, c), min(pb_wall, w)
             n, c, w = _pymavlink_parse(tlog)
             pm_cpu, pm_wall = min(pm_cpu, c), min(pm_wall, w)
             c, w = _replay_in_process(tlog, Path(tmp) / "e.csv")
@@ -144,10 +191,15 @@ def bench_replay(tlog: Path, reps: int) -> dict[str, float]:
         times = np.loadtxt(Path(tmp) / "e.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)
         rows = times.size
         flight_s = float(times[-1] - times[0]) + 0.02  # rows are the 50 Hz filter steps
-    return {"messages": float(n), "rows": float(rows), "flight_s": flight_s,
+    if n_pb != n_frames:
+        raise SystemExit(f"bench: parse_buffer returned {n_pb} messages of {n_frames} frames")
+    return {"messages": float(n), "frames": float(n_frames), "parse_buffer_messages": float(n_pb),
+            "rows": float(rows), "flight_s": flight_s,
             "pymavlink_cpu_s": pm_cpu, "pymavlink_wall_s": pm_wall,
+            "parse_buffer_cpu_s": pb_cpu, "parse_buffer_wall_s": pb_wall,
             "replay_cpu_s": rp_cpu, "replay_wall_s": rp_wall,
             "ratio_cpu": pm_cpu / rp_cpu, "ratio_wall": pm_wall / rp_wall,
+            "ratio_pb_cpu": pb_cpu / rp_cpu, "ratio_pb_wall": pb_wall / rp_wall,
             "x_real_time_cpu": flight_s / rp_cpu, "x_real_time_wall": flight_s / rp_wall}  # fmt: skip
 
 
@@ -367,12 +419,20 @@ def main() -> int:
             tlog = Path(tmp) / "flight.tlog"
             make_tlog(args.minutes, tlog)
         rp = bench_replay(tlog, args.reps)
-        what = f"{rp['flight_s']:.0f} s sitl tlog, {rp['messages']:.0f} messages, {rp['rows']:.0f} rows"
-        rows.append(_row(f"replay vs pymavlink bare parse ({what})",
+        what = (f"{rp['flight_s']:.0f} s sitl tlog, {rp['frames']:.0f} frames, "
+                f"{rp['rows']:.0f} rows")  # fmt: skip
+        rows.append(_row(f"replay vs pymavlink's parser, `MAVLink.parse_buffer` of the same frames "
+                         f"({what}; it returned {rp['parse_buffer_messages']:.0f} messages)",
+                         f"{rp['replay_cpu_s']:.2f} s vs {rp['parse_buffer_cpu_s']:.2f} s = "
+                         f"{rp['ratio_pb_cpu']:.2f}× (wall {rp['replay_wall_s']:.2f} s vs "
+                         f"{rp['parse_buffer_wall_s']:.2f} s = {rp['ratio_pb_wall']:.2f}×)",
+                         "≥ 0.7×", rp["ratio_pb_cpu"] >= 0.7))  # fmt: skip
+        rows.append(_row(f"replay vs pymavlink's file reader, `mavutil` `recv_match()` to the end "
+                         f"(same run; {rp['messages']:.0f} messages)",
                          f"{rp['replay_cpu_s']:.2f} s vs {rp['pymavlink_cpu_s']:.2f} s = "
                          f"{rp['ratio_cpu']:.2f}× (wall {rp['replay_wall_s']:.2f} s vs "
                          f"{rp['pymavlink_wall_s']:.2f} s = {rp['ratio_wall']:.2f}×)",
-                         "≥ 0.7×", rp["ratio_cpu"] >= 0.7))  # fmt: skip
+                         "—", None))  # fmt: skip
         rows.append(_row("replay, multiples of real time",
                          f"{rp['x_real_time_cpu']:.0f}× (wall {rp['x_real_time_wall']:.0f}×)",
                          "≥ 200×", rp["x_real_time_cpu"] >= 200))  # fmt: skip
@@ -381,7 +441,7 @@ def main() -> int:
         rows.append(_row("replay CPU per filter step, all included (decode, estimator, CSV; "
                          f"{rp['messages'] / rp['rows']:.1f} messages per step)", f"{per_step_us:.0f} µs",
                          "≤ 100 µs (= 200×)", per_step_us <= 100))  # fmt: skip
-        print("\n".join(rows[-3:]), file=sys.stderr, flush=True)
+        print("\n".join(rows[-4:]), file=sys.stderr, flush=True)
         rss, bad = replay_footprint(tlog)
         rows.append(_row("peak RSS, `python -m onboard replay` of that tlog", f"{rss:.1f} MB",
                          "≤ 100 MB", rss <= 100))  # fmt: skip

@@ -202,7 +202,8 @@ class _Reader:
             raise self.fail(name, f"expected a table, got {type(value).__name__}")
         return _Reader(self.path, value, f"{self.key(name)}.")
 
-    def raw(self, name: str) -> Any:
+    def raw(self, name: str) -> object:
+        """The value as TOML gave it (any TOML type): the typed readers below narrow it."""
         if name not in self.table:
             raise self.fail(name, "missing key")
         return self.table[name]

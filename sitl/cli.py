@@ -1,144 +1,34 @@
-"""`python -m sitl fly ...` and `python -m sitl demo ...`: argument parsing and one-line errors.
+"""`python -m sitl fly ...` and `python -m sitl demo ...`: the parser and one-line errors.
 
 Every user error (bad option, unknown scenario, negative duration, unwritable path, bad wind
 vector) prints one line `sitl: error: ...` on stderr and exits with status 2, no traceback.
+The flight options both subcommands share, and their checks, are in sitl/options.py; the
+demo's own options and its run are in sitl/demo.py.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
-import re
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict
-from pathlib import Path
 
 from offline_synth.errors import WindGpcSynthError
+from sitl.demo import add_demo_arguments, run_demo
 from sitl.errors import SitlError
-from sitl.faults import FAULT_HELP, parse_faults
-from sitl.scenario import PARAM_MODES, SCENARIOS, FlightConfig, fly, message_ids
-from sitl.wind import TURBULENCE_LEVELS
-
-# `--wind -3,5,0`: argparse would take "-3,5,0" for an option; a value that looks like a
-# number list is glued to its option ("--wind=-3,5,0") before parsing.
-_NUMLIST = re.compile(r"^-\d")
-_VALUE_OPTIONS = ("--wind", "--wind-drift", "--seed", "--duration")
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise SitlError(message)
-
-
-def _glue_negative_values(argv: Sequence[str]) -> list[str]:
-    out: list[str] = []
-    i = 0
-    args = list(argv)
-    while i < len(args):
-        a = args[i]
-        if a in _VALUE_OPTIONS and i + 1 < len(args) and _NUMLIST.match(args[i + 1]):
-            out.append(f"{a}={args[i + 1]}")
-            i += 2
-            continue
-        out.append(a)
-        i += 1
-    return out
-
-
-def _vector3(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N,E,D in m/s, got {text!r}") from None
-    if len(vals) != 3 or not all(abs(v) < 1e3 for v in vals):
-        raise argparse.ArgumentTypeError(f"expected three finite numbers N,E,D, got {text!r}")
-    return vals  # type: ignore[return-value]
-
-
-def _udp(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    try:
-        p = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"bad port in {text!r}") from None
-    if not 0 < p < 65536:
-        raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
-    return host, p
-
-
-def _writable(path: str | None, what: str) -> None:
-    if path is None:
-        return
-    p = Path(path).expanduser()
-    parent = p.resolve().parent
-    if p.is_dir():
-        raise SitlError(f"{what} path {path} is a directory")
-    if not parent.is_dir():
-        raise SitlError(f"cannot write {what} {path}: directory {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
-        raise SitlError(f"cannot write {what} {path}: permission denied")
-
-
-def _add_flight_options(p: argparse.ArgumentParser, *, duration: float) -> None:
-    p.add_argument("--scenario", default="passes", help=f"one of {', '.join(SCENARIOS)}")
-    p.add_argument("--seed", type=int, default=1, help="seeds theta draw, turbulence, noise")
-    p.add_argument("--duration", type=float, default=duration, help="simulated seconds")
-    p.add_argument("--tlog", default=None, help="write a .tlog of every MAVLink frame sent")
-    p.add_argument("--truth", default=None, help="truth CSV (JSON sidecar beside it)")
-    p.add_argument("--truth-rate", type=float, default=50.0, help="truth rows per second")
-    p.add_argument(
-        "--udp",
-        type=_udp,
-        default=None,
-        metavar="HOST:PORT",
-        help="stream MAVLink 2 over UDP to HOST:PORT (PX4 onboard: 127.0.0.1:14540)",
-    )
-    p.add_argument(
-        "--udp-bind",
-        type=_udp,
-        default=("127.0.0.1", 0),
-        metavar="HOST:PORT",
-        help="local address of the UDP socket (default 127.0.0.1, any free port)",
-    )
-    p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
-    p.add_argument("--speed", type=float, default=1.0, metavar="X",
-                   help="with --realtime: pace at X times real time (e.g. 10 for a quick live demo)")
-    p.add_argument("--turbulence", default="moderate", help=", ".join(TURBULENCE_LEVELS))
-    p.add_argument(
-        "--wind",
-        type=_vector3,
-        default=(0.0, 0.0, 0.0),
-        metavar="N,E,D",
-        help="mean wind NED (m/s), e.g. --wind 3,-2,0 or --wind=-3,5,0",
-    )
-    p.add_argument(
-        "--wind-drift",
-        type=_vector3,
-        default=(0.0, 0.0, 0.0),
-        metavar="N,E,D",
-        help="mean wind drift NED (m/s per s)",
-    )
-    p.add_argument(
-        "--lowpass-hz", type=float, default=0.05, help="cutoff of the truth's low-passed wind (first order)"
-    )
-    p.add_argument("--params", default="nominal", help="nominal | sampled (Table 5 draw)")
-    p.add_argument("--airframe", default=None, help="airframe TOML (default: shipped MTD)")
-    p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]", help=FAULT_HELP)
+from sitl.options import Parser, add_flight_options, config_from_args, glue_negative_values
+from sitl.scenario import fly
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m sitl", description=(
+    """`python -m sitl` with its two subcommands, `fly` and `demo`."""
+    parser = Parser(prog="python -m sitl", description=(
         "Software-in-the-loop flight of the nonlinear MTD in gusty wind, streaming PX4-like "
         "MAVLink 2, with the true wind and states."))  # fmt: skip
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     f = sub.add_parser("fly", help="fly a scenario; write tlog / truth, stream UDP")
-    _add_flight_options(f, duration=300.0)
+    add_flight_options(f, duration=300.0)
     f.add_argument("--json", action="store_true", help="print the summary as JSON")
     d = sub.add_parser(
         "demo",
@@ -147,51 +37,14 @@ def build_parser() -> argparse.ArgumentParser:
         "paced at --speed x real time, streaming MAVLink over UDP loopback into the onboard "
         "runtime, then print the wind error against the truth, rows written and rates seen.",
     )
-    _add_flight_options(d, duration=240.0)
-    from sitl.demo import add_demo_arguments
-
+    add_flight_options(d, duration=240.0)
     add_demo_arguments(d)
     d.set_defaults(params="sampled", wind=(3.0, -2.0, 0.0), speed=8.0)
     return parser
 
 
-def config_from_args(a: argparse.Namespace) -> FlightConfig:
-    if a.scenario not in SCENARIOS:
-        raise SitlError(f"unknown scenario {a.scenario!r} (choose from {', '.join(SCENARIOS)})")
-    if a.turbulence not in TURBULENCE_LEVELS:
-        raise SitlError(f"unknown turbulence {a.turbulence!r} (choose from {', '.join(TURBULENCE_LEVELS)})")
-    if a.params not in PARAM_MODES:
-        raise SitlError(f"--params must be nominal or sampled, got {a.params!r}")
-    if not (a.speed > 0 and math.isfinite(a.speed)):
-        raise SitlError(f"--speed must be > 0, got {a.speed:g}")
-    if not a.duration > 0:
-        raise SitlError(f"--duration must be > 0 s, got {a.duration:g}")
-    _writable(a.tlog, "tlog")
-    _writable(a.truth, "truth")
-    if a.truth:
-        _writable(str(Path(a.truth).with_suffix(".json")), "truth sidecar")
-    return FlightConfig(
-        scenario=a.scenario,
-        seed=a.seed,
-        duration_s=a.duration,
-        turbulence=a.turbulence,
-        wind_ned_mps=a.wind,
-        wind_drift_ned_mps2=a.wind_drift,
-        lowpass_cutoff_hz=a.lowpass_hz,
-        params=a.params,
-        airframe_path=a.airframe,
-        tlog_path=a.tlog,
-        truth_path=a.truth,
-        truth_rate_hz=a.truth_rate,
-        udp_target=a.udp,
-        udp_bind=a.udp_bind,
-        realtime=a.realtime,
-        speed=a.speed,
-        faults=parse_faults(a.fault, message_ids()),
-    )
-
-
 def _cmd_fly(a: argparse.Namespace) -> int:
+    """Fly the configured scenario and print its summary (one line, or JSON with --json)."""
     cfg = config_from_args(a)
     s = fly(cfg)
     if a.json:
@@ -213,14 +66,13 @@ def _cmd_fly(a: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run `python -m sitl ARGV`; returns the exit status (0, 2 on a user error, 130 on ^C)."""
     args = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     try:
-        a = parser.parse_args(_glue_negative_values(args))
+        a = parser.parse_args(glue_negative_values(args))
         if a.command == "fly":
             return _cmd_fly(a)
-        from sitl.demo import run_demo
-
         return run_demo(a)
     except (SitlError, WindGpcSynthError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)

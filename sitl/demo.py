@@ -12,6 +12,7 @@ Everything lands in `--out-dir` (default out/demo).
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -22,8 +23,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from sitl.cli import config_from_args
 from sitl.errors import SitlError
+from sitl.options import config_from_args
 from sitl.scenario import fly
 from sitl.score import read_estimates, read_truth, score
 
@@ -49,7 +50,8 @@ def _wait_listening(proc: subprocess.Popen[bytes], port: int, timeout_s: float) 
     raise SitlError("the onboard runtime did not start listening in time")
 
 
-def run_demo(args) -> int:  # type: ignore[no-untyped-def]
+def run_demo(args: argparse.Namespace) -> int:
+    """Run the demo for the parsed `demo` options (see the module docstring); returns 0."""
     out = Path(args.out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -122,7 +124,8 @@ def _rate(v: object, duration_s: float) -> str:
     return "?"
 
 
-def add_demo_arguments(p) -> None:  # type: ignore[no-untyped-def]
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    """The demo's own options, added to the shared flight options of sitl/options.py."""
     p.add_argument("--out-dir", default=os.path.join("out", "demo"),
                    help="where the estimates, tlog, truth and .rrd go (default out/demo)")  # fmt: skip
     p.add_argument("--gain", help="gain file for the runtime (default: the shipped MTD gPC gain)")

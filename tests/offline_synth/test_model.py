@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -31,7 +32,16 @@ def test_trim_residual_below_1e9(af):
     tr = trim(af)
     assert tr.residual_norm <= 1e-9
     assert 0.0 < tr.u[0] < 1.0 and abs(tr.u[2]) < af.actuators.surface_max_rad
-    # DESIGN.md: with Table 5's means level trim needs about -1.1 N (a windmilling propeller).
+    # Closed form, level wings-level trim (pitch = alpha, q = 0): the body-x force balance
+    # T + qbar S C_X(alpha, de) - m g sin(alpha) = 0 with C_X of Eq. (11a), Table 5's means.
+    th = dict(zip(COEFFICIENT_NAMES, af.theta_mean, strict=True))
+    a, de = tr.alpha_rad, tr.u[2]
+    c_x = th["CX0"] + th["CXa"] * a + th["CXa2"] * a**2 + th["CXde"] * de
+    qbar_s = 0.5 * tr.rho_kg_m3 * tr.airspeed_mps**2 * af.area_m2
+    balance = af.mass_kg * af.trim.gravity_mps2 * np.sin(a) - qbar_s * c_x
+    assert tr.thrust_N == pytest.approx(balance, rel=1e-6)
+    # C_X0 > 0 makes the axial force forward at trim, so the thrust is negative (a windmilling
+    # propeller): about -1.1 N, the calibration target of offline_synth/data/mtd.toml [propulsion].
     assert -1.3 < tr.thrust_N < -0.9
 
 
@@ -118,12 +128,20 @@ def test_sigma_formula_against_monte_carlo(af, lin):
             samples[k, :, jj] = np.imag(derivatives(x, tr.u, np.zeros(3), th, 1.225, mc)) / 1e-30
     mc_std = samples.std(axis=0, ddof=1)
     mc_mean = samples.mean(axis=0)
+    # Mean: A is affine in theta (Eq. (22)), so E[A(theta)] = A(mu) exactly and the Monte
+    # Carlo mean is A(mu) plus noise of standard error se = sigma_MC / sqrt(n). The bound is
+    # Z_BOUND = 4 standard errors because 14 entries are tested at once: at 3 SE a correct
+    # model would fail one of them with probability 1 - (1 - erfc(3/sqrt 2))^14 = 3.7 %, at
+    # 4 SE with 0.09 % (asserted below, so the bound and its justification cannot drift apart).
+    z_bound = 4.0
+    assert 1 - (1 - math.erfc(z_bound / math.sqrt(2))) ** len(TABLE3) < 1e-3
+    # Sigma: the entries are linear in Gaussian theta, hence Gaussian; the sample standard
+    # deviation's relative standard error is 1/sqrt(2(n-1)) = 0.5 %, so 3 % is 6 of them.
     for (row, col), _ in TABLE3.items():
         jj = col - 7
         assert lin.A_std[row - 1, col - 1] == pytest.approx(mc_std[row - 1, jj], rel=0.03)
-        # mean: within 3 standard errors of the Monte Carlo mean
         se = mc_std[row - 1, jj] / np.sqrt(n)
-        assert abs(lin.A[row - 1, col - 1] - mc_mean[row - 1, jj]) < 4 * se + 1e-12
+        assert abs(lin.A[row - 1, col - 1] - mc_mean[row - 1, jj]) < z_bound * se + 1e-12
 
 
 @pytest.mark.parametrize(("row", "col"), sorted(TABLE3))
@@ -152,7 +170,9 @@ def test_model_is_affine_in_theta(af, lin):
 
 
 def test_wind_rate_term(af, lin):
-    # Source: v_r = v - R_BI w, so d v_r/dt gains -R_BI w_dot (DESIGN.md trap 1).
+    # Source: v_r = v - R_BI w (body-axis air-relative velocity), so d v_r/dt gains the term
+    # -R_BI w_dot: the air-relative velocity changes when the wind does, not only through
+    # the forces; only the v_r rows (7-9) of f change.
     mc = ModelConstants.from_airframe(af)
     tr = lin.trim
     x = tr.x.copy()

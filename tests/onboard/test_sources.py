@@ -217,7 +217,9 @@ def test_real_ulogs_give_time_ordered_core_records(log: Path) -> None:
 
 
 def test_ulog_topic_names_across_versions() -> None:
-    # Topic names per PX4 version (DESIGN.md "ULog topic names changed"; provenance HAS lists).
+    # PX4 renamed the topics (wind_estimate -> wind, body rates vehicle_attitude ->
+    # vehicle_angular_velocity, actuator_controls_0 -> actuator_servos/motors): the expected names
+    # are the topics each log has, from the "HAS" lines of its .provenance.txt (pyulog inspection).
     _need(ULG_QUAD)
     old = read_ulog(ULG_QUAD)
     assert old.topics_used["wind"] == ["wind_estimate"]

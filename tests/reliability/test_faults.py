@@ -77,9 +77,12 @@ class Run:
 
 
 def fly_into_runtime(tmp_path: Path, faults: list[str], *, duration_s: float = DURATION_S,
-                     extra: tuple[str, ...] = ()) -> Run:
+                     extra: tuple[str, ...] = (), tlog: bool = False) -> Run:
+    """Fly with `faults` into a live runtime; `tlog`: also record what went over the link
+    (sitl writes the tlog after the fault injector) to tmp_path/flight.tlog."""
     port = _free_udp_port()
     out, summ = tmp_path / "est.csv", tmp_path / "summary.json"
+    tlog_path = str(tmp_path / "flight.tlog") if tlog else None
     cmd = [sys.executable, "-m", "onboard", "run", "--connect", f"udpin:127.0.0.1:{port}",
            "--gain", str(NOMINAL_GAIN), "--out", str(out), "--summary-json", str(summ), *extra]
     proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
@@ -87,7 +90,7 @@ def fly_into_runtime(tmp_path: Path, faults: list[str], *, duration_s: float = D
         _wait_listening(proc, port, 30.0)
         cfg = FlightConfig(scenario="passes", seed=3, duration_s=duration_s, turbulence="light",
                            wind_ned_mps=(3.0, -2.0, 0.0), udp_target=("127.0.0.1", port),
-                           faults=parse_faults(faults, message_ids()))
+                           faults=parse_faults(faults, message_ids()), tlog_path=tlog_path)
         flight = fly(cfg)
         # Drain: until the CSV has not grown for 1 s.
         last, still = -1, time.monotonic()
@@ -121,6 +124,34 @@ def check_common(run: Run) -> None:
     assert all(b > a for a, b in itertools.pairwise(times))
     assert all(r["reason"] for r in run.rows if r["valid"] == "0")  # never invalid without a reason
     assert s["drops"]["intake_records"] == 0
+
+
+def tlog_sequence_numbers(path: Path) -> list[int]:
+    """The MAVLink 2 sequence number (header byte 4) of every frame of a sitl tlog, in order
+    (sitl/tlog.py: an 8-byte timestamp before each frame; sitl sends unsigned MAVLink 2, so a
+    frame is 10 header + LEN payload + 2 CRC bytes)."""
+    data = path.read_bytes()
+    seqs: list[int] = []
+    i = 0
+    while i < len(data):
+        frame = data[i + 8:]
+        assert frame[0] == 0xFD and frame[2] & 0x01 == 0, "not an unsigned MAVLink 2 frame"
+        seqs.append(frame[4])
+        i += 8 + 10 + frame[1] + 2
+    assert i == len(data)
+    return seqs
+
+
+def expected_seq_counts_after_restart(last_seq: int) -> dict[str, int]:
+    """What onboard's sequence tracker counts (onboard/mavlink/decode.py, `_SeqTracker`) when a
+    sender's numbering goes ..., last_seq, 0, 1, 2, ... with nothing else missing: the forward
+    gap to 0 is (0 - last_seq - 1) mod 256; under 128 it is that many frames `lost`; otherwise
+    0, 1, 2 are "behind" frames, three in a row mean a restart: one `seq_reset`, the two
+    provisional duplicates un-counted."""
+    gap = (0 - last_seq - 1) % 256
+    if gap < 128:
+        return {"seq_reset": 0, "lost": gap, "duplicate": 0, "reordered": 0}
+    return {"seq_reset": 1, "lost": 0, "duplicate": 0, "reordered": 0}
 
 
 def window(run: Run, a: float, b: float) -> list[dict[str, str]]:
@@ -195,7 +226,7 @@ def test_autopilot_reboot(tmp_path: Path) -> None:
     """Silent 3 s, then boot time and sequence numbers from 0: the estimator detects the
     backwards clock, writes the outage's steps as 'autopilot reboot' rows (run clock carried
     on the receive clock), then valid within 1 s of the first data, wind carried."""
-    run = fly_into_runtime(tmp_path, [f"reboot@{T_FAULT}:{D_FAULT}"])
+    run = fly_into_runtime(tmp_path, [f"reboot@{T_FAULT}:{D_FAULT}"], tlog=True)
     check_common(run)
     est = run.summary["estimator"]
     assert est["reboots"] == 1
@@ -206,7 +237,19 @@ def test_autopilot_reboot(tmp_path: Path) -> None:
     assert abs(run.t(first) - (T_FAULT + PERIOD_S)) <= 2 * PERIOD_S
     resume = run.t(run.rows[reboot_rows[-1] + 1])  # first step on the new boot clock
     check_recovery(run, run.t(first), resume)
-    assert run.summary["source"]["decoder"]["seq_reset"] + run.summary["source"]["decoder"]["lost"] >= 1
+    # The fault's definition (sitl/faults.py, reboot@T:D): silent for D s, then the sequence
+    # numbers restart at 0, once. The tlog (written after the injector) shows exactly one break
+    # in the numbering, from the last frame before the outage to 0 (the frames withheld while
+    # silent used up numbers, but the restart comes right after them). The decoder's counts
+    # then follow from that last number (expected_seq_counts_after_restart); nothing else is
+    # lost on loopback.
+    seqs = tlog_sequence_numbers(tmp_path / "flight.tlog")
+    breaks = [k for k in range(1, len(seqs)) if seqs[k] != (seqs[k - 1] + 1) % 256]
+    assert len(breaks) == 1 and seqs[breaks[0]] == 0, breaks
+    assert run.flight.faults["reboots"] == 1 and run.flight.faults["dropped"] > 0
+    dec = run.summary["source"]["decoder"]
+    expected = expected_seq_counts_after_restart(seqs[breaks[0] - 1])
+    assert {k: dec[k] for k in expected} == expected, (seqs[breaks[0] - 1], dec)
 
 
 def test_ekf_reset(tmp_path: Path) -> None:

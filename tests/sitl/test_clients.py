@@ -7,7 +7,6 @@ client listens on that free port (udpin), as a companion does with PX4's onboard
 from __future__ import annotations
 
 import asyncio
-import os
 import socket
 import subprocess
 import sys
@@ -15,6 +14,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
@@ -83,15 +83,12 @@ def test_mavsdk_discovers_sets_rate_and_receives() -> None:
     assert abs(pos.latitude_deg - 36.1627) < 0.01  # type: ignore[attr-defined]
 
 
-def test_pymavlink_client_commands_and_streams() -> None:
+def test_pymavlink_client_commands_and_streams(mavutil_v2: ModuleType) -> None:
     """pymavlink mavutil (MAVLink 2): heartbeat is PX4 fixed wing from 1/1; SET_MESSAGE_INTERVAL
     (511) for ACTUATOR_OUTPUT_STATUS is ACKed ACCEPTED and the stream starts at ~10 Hz;
     REQUEST_MESSAGE (512) of AUTOPILOT_VERSION is ACKed and answered; an unknown command is
     ACKed UNSUPPORTED; ATTITUDE and GLOBAL_POSITION_INT arrive within 5 s."""
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
-
-    mavutil.set_dialect("common")
+    mavutil = mavutil_v2  # MAVLink 2 `common` dialect (tests/sitl/conftest.py)
     port = _free_udp_port()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
                                       source_component=190)  # fmt: skip

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
 
+from offline_synth.airframe import COEFFICIENT_NAMES, load_airframe
 from sitl.mavlink_out import DEFAULT_RATES_HZ
 from sitl.scenario import FlightConfig, fly
 from sitl.truth import COLUMNS
@@ -98,7 +99,13 @@ def test_truth_record_and_sidecar(passes_flight) -> None:  # type: ignore[no-unt
     assert np.all(lp.std(axis=0) < tot.std(axis=0))
     meta = json.loads(Path(s.sidecar_path).read_text())
     assert meta["scenario"] == "passes" and meta["seed"] == 1 and meta["draws"] == 1
-    assert meta["theta"]["Cma"] == pytest.approx(-0.444)
+    # params "nominal" (FlightConfig's default): the true theta is the airframe's Table 5
+    # means (sitl/scenario.py true_parameters -> Airframe.theta_mean, read from the shipped
+    # offline_synth/data/mtd.toml), one draw; e.g. Cma = -0.444, the paper's Table 5 mean.
+    af = load_airframe()
+    nominal = {n: float(v) for n, v in zip(COEFFICIENT_NAMES, af.theta_mean, strict=True)}
+    assert meta["theta"] == meta["theta_nominal"] == nominal == s.theta
+    assert nominal["Cma"] == -0.444
     assert meta["wind"]["lowpass_cutoff_hz"] == 0.05
 
 
@@ -114,14 +121,11 @@ def test_sampled_parameters_record_draws(tmp_path: Path) -> None:
     assert meta["theta"]["Cmq"] != pytest.approx(-14.02, abs=1e-9)
 
 
-def test_tlog_rates_read_back_by_pymavlink(passes_flight) -> None:  # type: ignore[no-untyped-def]
+def test_tlog_rates_read_back_by_pymavlink(passes_flight, mavutil_v2: ModuleType) -> None:  # type: ignore[no-untyped-def]
     """pymavlink's mavutil reads the .tlog (8-byte big-endian us timestamp + frame); every
     stream appears at its nominal rate of issue #4 within 10 % (rate = count / tlog span),
     all from sysid 1 compid 1, as MAVLink 2 frames."""
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
-
-    mavutil.set_dialect("common")
+    mavutil = mavutil_v2  # MAVLink 2 `common` dialect (tests/sitl/conftest.py)
     cfg, _s = passes_flight
     conn = mavutil.mavlink_connection(cfg.tlog_path)
     counts: dict[str, int] = {}
@@ -133,6 +137,7 @@ def test_tlog_rates_read_back_by_pymavlink(passes_flight) -> None:  # type: igno
         if m.get_type() == "BAD_DATA":
             pytest.fail("bad data in tlog")
         assert m.get_srcSystem() == 1 and m.get_srcComponent() == 1
+        assert m.get_msgbuf()[0] == 0xFD  # the MAVLink 2 start marker (MAVLink 1: 0xFE)
         counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
         t = m._timestamp
         first = t if first is None else first
