@@ -9,8 +9,9 @@ as columns (:class:`ColumnBatch`), never building a per-frame object:
    incompatibility flags, or MAVLink1), of a message id of the dialect, whole in the buffer;
 2. per (start marker, message id, length), all at once (:mod:`onboard.fastpath.vectorized`):
    the CRC (with the message's CRC_EXTRA), the payload unpacked (zero-padded when trimmed),
-   and the range checks of the record converters (``_fast_*`` in decode.py: the same limits;
-   NaN fails every comparison);
+   and the accept rules, in their vectorised form (``ok`` of :data:`onboard.mavlink.limits.RULES`,
+   next to the scalar form the per-record converters run: one table, the same limits; NaN
+   fails every comparison);
 3. the run ends before the first record that is not clean: a CRC that fails, a value a
    converter would reject, a sequence number that is not the sender's next one (the
    per-record path counts lost / duplicate / reordered frames), a timed message outside
@@ -28,7 +29,6 @@ tests/onboard/test_replay_columns.py.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -36,16 +36,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from onboard.fastpath.vectorized import crc_many
-from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, VfrHud
+from onboard.mavlink.conversion import FAST, record_of_frame
+from onboard.mavlink.framing import CRC_EXTRA, HEADER_V1, HEADER_V2, MAGIC_V1, MAGIC_V2, MSG_NAMES, TS_LEN
+from onboard.mavlink.limits import COLUMNAR_IDS, RULES, WRAP32_US, OkMany
+from onboard.mavlink.verification import SeqTracker
+from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, Record, VfrHud
 
 if TYPE_CHECKING:
     from onboard.mavlink.decode import Decoder
 
+ColumnRecord = Attitude | PositionNed | ActuatorOutputs | BodyRates | VfrHud  # a column's records
 # Kinds of a ColumnBatch's records (``kinds``): the four streams, VFR_HUD, others (``extra``).
 K_ATTITUDE, K_POSITION, K_ACTUATORS, K_RATES, K_VFR, K_EXTRA = range(6)
-_TS_LEN = 8
-_MAGIC_V1, _MAGIC_V2 = 0xFE, 0xFD
-_HEADER_V1, _HEADER_V2 = 6, 10
 COLUMN_FRAMES = 65536  # records framed per call (at most: the reader's buffer ends first)
 COLUMN_MIN = 256  # fewer: the per-record path is as fast
 _MAX_WINDOW = 1 << 18  # bytes framed at once by _frame
@@ -95,12 +97,12 @@ class ColumnBatch:
         sysid, compid, seq = c.header[j].tolist()
         return Received(self.sample(kind, j), sysid, compid, seq, float(c.recv_s[j]))
 
-    def sample(self, kind: int, j: int) -> Any:
+    def sample(self, kind: int, j: int) -> ColumnRecord:
         """The record (without its Received) of record j of a kind other than K_EXTRA."""
         c = self.cols[kind]
         v = c.vals[j].tolist()  # Python floats, as the per-record converters give them
         if kind == K_ATTITUDE:
-            rec: Any = Attitude(int(c.t_us[j]), *v)
+            rec: ColumnRecord = Attitude(int(c.t_us[j]), *v)
         elif kind == K_POSITION:
             rec = PositionNed(int(c.t_us[j]), *v)
         elif kind == K_ACTUATORS:
@@ -116,88 +118,24 @@ class ColumnBatch:
         return [self.record(k, j) for k, j in zip(self.kinds.tolist(), self.index.tolist(), strict=True)]
 
 
-# -- the hot messages: fields, checks (as decode.py's _fast_* converters), record kind ------
-def _in(a: NDArray[Any], lim: float) -> NDArray[np.bool_]:
-    return (-lim <= a) & (a <= lim)  # False for NaN and beyond ±lim, as `-L <= v <= L`
-
-
+# -- the hot messages: their accept rules (the vectorised ones of onboard.mavlink.limits) ----
 @dataclass(frozen=True)
 class _Hot:
     kind: int  # K_* of its records, or -1: only checked and counted (count-only messages)
-    ok: Callable[[list[NDArray[Any]]], NDArray[np.bool_]]  # accepted rows, from the picked fields
+    ok: OkMany  # accepted rows, from the picked fields: limits.RULES[msgid].ok
 
 
 def _hot_table() -> dict[int, _Hot]:
-    from onboard.mavlink import decode as d
-
-    ang, pit, rate, pos, spd = (
-        d.MAX_ANGLE_RAD,
-        d.MAX_PITCH_RAD,
-        d.MAX_RATE_RADPS,
-        d.MAX_POS_M,
-        d.MAX_SPEED_MPS,
-    )
-    qlim = 1.0 + d.QUAT_NORM_TOL
-    m = d._mav
-
-    def attitude(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        _, roll, pitch, yaw, p, q, r = f
-        return _in(roll, ang) & _in(yaw, ang) & _in(pitch, pit) & _in(p, rate) & _in(q, rate) & _in(r, rate)
-
-    def attitude_q(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        _, q1, q2, q3, q4, p, q, r = f
-        q1, q2, q3, q4 = (x.astype(np.float64) for x in (q1, q2, q3, q4))
-        norm = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4)
-        return (
-            _in(q1, qlim)
-            & _in(q2, qlim)
-            & _in(q3, qlim)
-            & _in(q4, qlim)
-            & (np.abs(norm - 1.0) <= d.QUAT_NORM_TOL)
-            & _in(p, rate)
-            & _in(q, rate)
-            & _in(r, rate)
-        )
-
-    def highres(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        tu, p, q, r, updated = f
-        bits = d._HIGHRES_GYRO_BITS
-        return (
-            ((updated & bits) == bits)
-            & _in(p, rate)
-            & _in(q, rate)
-            & _in(r, rate)
-            & (tu < d._UNIX_TIME_MIN_US)
-        )
-
-    def position(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        _, x, y, z, vx, vy, vz = f
-        return _in(x, pos) & _in(y, pos) & _in(z, pos) & _in(vx, spd) & _in(vy, spd) & _in(vz, spd)
-
-    def global_pos(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        lat, lon = f[1] * 1e-7, f[2] * 1e-7
-        return (np.abs(lat) <= 90.0) & (np.abs(lon) <= 180.0)
-
-    def servo(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        return np.asarray(f[0] < d._UNIX_TIME_MIN_US)
-
-    def vfr(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        air, ground, _, _, alt, climb = f
-        return _in(air, spd) & _in(ground, spd) & _in(climb, spd) & _in(alt, pos)
-
-    def always(f: list[NDArray[Any]]) -> NDArray[np.bool_]:
-        return np.ones(f[0].shape, dtype=bool)
-
-    return {
-        m.MAVLINK_MSG_ID_ATTITUDE: _Hot(K_ATTITUDE, attitude),
-        m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _Hot(-1, attitude_q),
-        m.MAVLINK_MSG_ID_HIGHRES_IMU: _Hot(K_RATES, highres),
-        m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _Hot(K_POSITION, position),
-        m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _Hot(-1, global_pos),
-        m.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: _Hot(K_ACTUATORS, servo),
-        m.MAVLINK_MSG_ID_VFR_HUD: _Hot(K_VFR, vfr),
-        m.MAVLINK_MSG_ID_SYSTEM_TIME: _Hot(-1, always),
-    }
+    """The messages with a vectorised rule (limits.COLUMNAR_IDS), with the kind of their column."""
+    kind_of = {"ATTITUDE": K_ATTITUDE, "HIGHRES_IMU": K_RATES, "LOCAL_POSITION_NED": K_POSITION,
+               "SERVO_OUTPUT_RAW": K_ACTUATORS, "VFR_HUD": K_VFR}  # fmt: skip
+    kinds = {msgid: kind_of[MSG_NAMES[msgid]] for msgid in COLUMNAR_IDS if MSG_NAMES[msgid] in kind_of}
+    table = {}
+    for msgid in sorted(COLUMNAR_IDS):
+        ok = RULES[msgid].ok
+        assert ok is not None
+        table[msgid] = _Hot(kinds.get(msgid, -1), ok)
+    return table
 
 
 _HOT: dict[int, _Hot] | None = None
@@ -221,13 +159,11 @@ def decode_columns(
     global _HOT, _KNOWN
     if _HOT is None:
         _HOT = _hot_table()
-    if dec._buf or dec._key is not None:
+    if dec._buf or dec._key is not None:  # (the per-record paths' condition)
         return pos, last_ts, None, pos + 1
-    from onboard.mavlink import decode as d
-
     if _KNOWN is None:
-        _KNOWN = np.zeros(max(d._MSG_NAMES) + 1, dtype=bool)
-        _KNOWN[list(d._MSG_NAMES)] = True
+        _KNOWN = np.zeros(max(MSG_NAMES) + 1, dtype=bool)
+        _KNOWN[list(MSG_NAMES)] = True
     starts, ends, mids = _frame(buf, pos, max_frames, _KNOWN)
     if len(starts) < COLUMN_MIN:
         return pos, last_ts, None, (int(ends[-1]) if ends.size else pos) + 1
@@ -260,14 +196,14 @@ def _frame(
     view = np.frombuffer(buf, dtype=np.uint8)
     try:
         while count < max_frames:
-            lo = p + _TS_LEN
+            lo = p + TS_LEN
             m = min(n - lo - 2, window)  # offsets whose frame's first three bytes are in buf
             if m <= 0:
                 break
             magic = view[lo : lo + m]
-            c = np.flatnonzero((magic == _MAGIC_V2) | (magic == _MAGIC_V1))  # offsets (from p) of markers
-            v2 = magic[c] == _MAGIC_V2
-            end = lo + c + view[lo + 1 + c] + np.where(v2, _HEADER_V2 + 2, _HEADER_V1 + 2)  # (intp)
+            c = np.flatnonzero((magic == MAGIC_V2) | (magic == MAGIC_V1))  # offsets (from p) of markers
+            v2 = magic[c] == MAGIC_V2
+            end = lo + c + view[lo + 1 + c] + np.where(v2, HEADER_V2 + 2, HEADER_V1 + 2)  # (intp)
             ok = (~v2 | (view[lo + 2 + c] == 0)) & (end <= n)  # no incompatibility flags; whole
             cand, tgt = c[ok], end[ok] - p  # offsets relative to p (the window's first record)
             path, i, broken = _walk(cand, tgt, m, max_frames - count)
@@ -281,8 +217,8 @@ def _frame(
         if not count:
             return np.empty(0, np.intp), np.empty(0, np.intp), np.empty(0, np.int64)
         st, en = np.concatenate(starts), np.concatenate(ends)
-        fs = st + _TS_LEN
-        v2 = view[fs] == _MAGIC_V2
+        fs = st + TS_LEN
+        v2 = view[fs] == MAGIC_V2
         top = n - 1  # (a MAVLink1 frame's bytes 7-9 may lie past the buffer: clamped, not used)
         mid = np.where(
             v2,
@@ -356,15 +292,13 @@ class _Plan:
         dec: Decoder,
         hot: dict[int, _Hot],
     ) -> None:
-        from onboard.mavlink import decode as d
-
         self.starts, self.ends, self.mids = starts, ends, mids
         n = len(starts)
-        fs = starts + _TS_LEN
+        fs = starts + TS_LEN
         flen = ends - fs
         self.flen = flen
-        v2 = view[fs] == _MAGIC_V2
-        self.ts = _rows(view, starts, _TS_LEN).view(">u8").ravel().astype(np.uint64)
+        v2 = view[fs] == MAGIC_V2
+        self.ts = _rows(view, starts, TS_LEN).view(">u8").ravel().astype(np.uint64)
         seq_off = np.where(v2, 4, 2)
         self.seq = view[fs + seq_off].astype(np.int64)
         self.sysid = view[fs + seq_off + 1].astype(np.int64)
@@ -373,7 +307,7 @@ class _Plan:
         self.fields: dict[
             int, tuple[NDArray[np.intp], list[NDArray[Any]]]
         ] = {}  # msgid: (rows, picked fields)
-        self.rare: list[tuple[int, Any]] = []  # (row, record) of messages outside _FAST
+        self.rare: list[tuple[int, Record | None]] = []  # (row, record) of messages outside FAST
         key = (mids << 10 | flen) * 2 + v2
         order = np.argsort(key, kind="stable")
         bounds = np.flatnonzero(np.diff(key[order])) + 1
@@ -385,13 +319,13 @@ class _Plan:
             # the CRC span (after the marker, before the CRC)
             body = _rows(view, f0 + 1, length - 3)
             stored = view[f0 + length - 2].astype(np.uint32) | (view[f0 + length - 1].astype(np.uint32) << 8)
-            bad = np.flatnonzero(crc_many(body, d._mav.mavlink_map[msgid].crc_extra) != stored)
+            bad = np.flatnonzero(crc_many(body, CRC_EXTRA[msgid]) != stored)
             if bad.size:
                 n_take = min(n_take, int(idx[bad[0]]))
-            fast = d._FAST.get(msgid)
+            fast = FAST.get(msgid)
             if fast is None:  # HEARTBEAT, COMMAND_ACK, ...: one by one, as the general path
                 for i in idx.tolist():
-                    rec = dec._record_of_verified(bytes(buf[int(starts[i]) + _TS_LEN : int(ends[i])]))
+                    rec = record_of_frame(bytes(buf[int(starts[i]) + TS_LEN : int(ends[i])]))
                     if rec is None or getattr(rec, "time_boot_us", None) is not None:
                         n_take = min(n_take, i)  # rejected, or timed (boot-time bookkeeping): per record
                     self.rare.append((i, rec))
@@ -404,7 +338,7 @@ class _Plan:
                 # has no column: the batch ends before it, the per-record paths build it)
                 n_take = min(n_take, i0)
                 continue
-            head = _HEADER_V2 if v2[i0] else _HEADER_V1
+            head = HEADER_V2 if v2[i0] else HEADER_V1
             plen = length - head - 2
             size = fast.size
             payload = body[:, head - 1 : head - 1 + min(plen, size)]
@@ -445,8 +379,6 @@ class _Plan:
         self, dec: Decoder, counts: dict[str, int], last_ts: int | None
     ) -> tuple[int, int, ColumnBatch]:
         """Take the first n_take records into the decoder and a batch."""
-        from onboard.mavlink import decode as d
-
         n = self.n_take
         ts = self.ts[:n]
         recv = ts.astype(np.float64) * 1e-6  # ts * 1e-6, as the per-record path
@@ -457,14 +389,14 @@ class _Plan:
         last = int(ts[-1])
         back = int(np.count_nonzero(ts[1:] < ts[:-1]))  # each time against its predecessor's
         counts["tlog_time_backwards"] += back + int(last_ts is not None and int(ts[0]) < last_ts)
-        names = d._MSG_NAMES
+        names = MSG_NAMES
         mids = self.mids[:n]
         uniq, cnt = np.unique(mids, return_counts=True)
         msg_counts = dec._msg_counts
         for msgid, k in zip(uniq.tolist(), cnt.tolist(), strict=True):
             name = names[msgid]
             msg_counts[name] = msg_counts.get(name, 0) + k
-            fast = d._FAST.get(msgid)
+            fast = FAST.get(msgid)
             if fast is not None and fast.convert is None:
                 c["unsupported_type"] += k
         # sequence trackers: the last number of each sender (a new sender: a tracker at its first)
@@ -473,7 +405,7 @@ class _Plan:
             rows = np.flatnonzero(sender == s)
             k = (s >> 8, s & 0xFF)
             if k not in dec._seq:
-                dec._seq[k] = d._SeqTracker(int(self.seq[rows[0]]))
+                dec._seq[k] = SeqTracker(int(self.seq[rows[0]]))
             dec._seq[k].last = int(self.seq[rows[-1]])
         # receive-time bookkeeping: as after feed_tlog took these frames
         dec._buf_start += int(self.flen[:n].sum())
@@ -485,8 +417,6 @@ class _Plan:
     def _batch(
         self, dec: Decoder, n: int, recv_np: NDArray[np.float64], sender: NDArray[np.int64]
     ) -> ColumnBatch:
-        from onboard.mavlink import decode as d
-
         count_only = dec.count_only
         times: dict[str, list[float]] = {}
         cols = tuple(StreamColumns() for _ in range(K_VFR + 1))
@@ -496,15 +426,13 @@ class _Plan:
         # boot times per sender, for SERVO_OUTPUT_RAW's unwrap: the timed rows (boot µs), in log order
         boot_rows: list[NDArray[np.intp]] = []
         boot_us: list[NDArray[np.int64]] = []
-        wrap = d._WRAP32_US
+        wrap = WRAP32_US
         for msgid, (rows, picked) in self.fields.items():
-            fast = d._FAST[msgid]
-            if fast.timed == 1:
+            boot_many = RULES[msgid].boot_many
+            if boot_many is not None:  # (a timed message: what its check returns, per row)
                 keep = rows < n
                 boot_rows.append(rows[keep])
-                mult = 1 if fast.name in ("HIGHRES_IMU",) else 1000  # time_usec, else time_boot_ms
-                t_field = picked[1] if fast.name == "SYSTEM_TIME" else picked[0]
-                boot_us.append(t_field[keep].astype(np.int64) * mult)
+                boot_us.append(boot_many([a[keep] for a in picked]))
         all_rows = np.concatenate(boot_rows) if boot_rows else np.empty(0, np.intp)
         all_boot = np.concatenate(boot_us) if boot_us else np.empty(0, np.int64)
         srt = np.argsort(all_rows, kind="stable")
@@ -517,7 +445,7 @@ class _Plan:
             srt = np.argsort(rows, kind="stable")
             rows = rows[srt]
             picked = [a[keep][srt] for a in picked]
-            fast = d._FAST[msgid]
+            fast = FAST[msgid]
             name = fast.name
             times[name] = recv_np[rows].tolist()
             assert _HOT is not None  # (built by decode_columns)
@@ -558,11 +486,12 @@ class _Plan:
         for i, rec in sorted(self.rare, key=lambda r: r[0]):
             if i >= n:
                 continue
-            name = d._MSG_NAMES[int(self.mids[i])]
+            name = MSG_NAMES[int(self.mids[i])]
             times.setdefault(name, []).append(float(recv_np[i]))
             if int(self.mids[i]) in count_only:
                 skipped += 1
                 continue
+            assert rec is not None  # (a rejected one ends the batch before it: n_take)
             kind_of[i] = K_EXTRA
             index_of[i] = len(extra)
             extra.append(

@@ -1,4 +1,4 @@
-"""Whole-array helpers of the columnar tlog path (:meth:`onboard.mavlink.decode.Decoder.feed_tlog_columns`).
+"""Whole-array helpers of the columnar tlog path (:func:`onboard.fastpath.columns.decode_columns`).
 
 Many frames of one message id and length are checked and unpacked at once, as numpy arrays:
 

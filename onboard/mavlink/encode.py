@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as _mav
 
@@ -73,14 +72,14 @@ def signing_timestamp_from_unix(unix_time_s: float) -> int:
     return max(0, int((unix_time_s - SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
-def _packer(sysid: int, compid: int) -> Any:
+def _packer(sysid: int, compid: int) -> _mav.MAVLink:
     """A pymavlink ``MAVLink`` object used only as a packer (file ``None``: no I/O)."""
     if not (0 <= sysid <= 255 and 0 <= compid <= 255):
         raise ValueError("sysid and compid must be in 0..255")
     return _mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
 
 
-def _pack_with(mav: Any, msg: Any, seq: int, signing: Signing | None) -> bytes:
+def _pack_with(mav: _mav.MAVLink, msg: _mav.MAVLink_message, seq: int, signing: Signing | None) -> bytes:
     """Pack ``msg`` with packer ``mav`` (its source ids), sequence ``seq`` and optional
     signing. The packer's state is set from the arguments every time, so one packer can
     be reused frame after frame (creating one costs about as much as packing a frame)."""
@@ -96,7 +95,7 @@ def _pack_with(mav: Any, msg: Any, seq: int, signing: Signing | None) -> bytes:
     return bytes(msg.pack(mav))
 
 
-def _pack(msg: Any, sysid: int, compid: int, seq: int, signing: Signing | None) -> bytes:
+def _pack(msg: _mav.MAVLink_message, sysid: int, compid: int, seq: int, signing: Signing | None) -> bytes:
     return _pack_with(_packer(sysid, compid), msg, seq, signing)
 
 
@@ -113,7 +112,7 @@ def wind_cov_message(
     variability_horiz_mps: float = math.nan,
     variability_vert_mps: float = math.nan,
     wind_alt_msl_m: float = math.nan,
-) -> Any:
+) -> _mav.MAVLink_wind_cov_message:
     """The pymavlink WIND_COV message object: the one place the field mapping (module
     docstring) is written down. Used by :func:`encode_wind_cov`, :class:`Encoder` and so
     by the WIND_COV sink (``onboard.sinks.mavlink_sink``)."""

@@ -19,30 +19,31 @@ from __future__ import annotations
 
 import binascii
 import os
-import re
-import struct
 from collections.abc import Collection, Iterator
 from pathlib import Path
 
 from onboard.errors import LogError
 from onboard.fastpath.columns import ColumnBatch, decode_columns
-from onboard.mavlink.decode import (
-    _CRC_EXTRA_REV,
-    _MSG_NAMES,
-    _REV8,
+from onboard.mavlink.decode import Decoder
+from onboard.mavlink.framing import (
+    CRC_EXTRA_REV,
+    MAGIC_RE,
     MAGIC_V1,
     MAGIC_V2,
-    Decoder,
+    MSG_NAMES,
+    REV8,
+    TS,
+    TS_LEN,
     frame_crc_ok,
     frame_length,
 )
 from onboard.records import Received, ReplayBatch
 
-_TS_LEN = 8
-_TS = struct.Struct(">Q")  # the receive time: big-endian uint64, µs since the Unix epoch
+_TS_LEN = TS_LEN  # the receive time: big-endian uint64, µs since the Unix epoch (framing.TS)
+_TS = TS
 _MAX_TS_STEP_US = 86_400 * 1_000_000  # resync: a record within a day of the last good one
 _CHUNK = 1 << 20
-_MAGIC_RE = re.compile(b"[\xfd\xfe]")
+_MAGIC_RE = MAGIC_RE
 _ITER_BATCH = 64  # records per batch behind the record-by-record iterator
 _COLUMNS_CHUNKS = 2  # a columnar replay reads this many chunks at a time
 _COLUMNS_BACK_OFF = 16 * 1024  # bytes: the first back-off after a columnar miss (doubles)
@@ -100,7 +101,7 @@ class TlogReader:
         """
         self._decoder = decoder = Decoder()
         self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
-        names = {n: i for i, n in _MSG_NAMES.items()}
+        names = {n: i for i, n in MSG_NAMES.items()}
         decoder.count_only = frozenset(names[k] for k in count_only if k in names)
         decoder.rate_times = {}
         for items in self._batches(decoder, self._tlog, max(1, int(batch_size)), columns=columns):
@@ -138,7 +139,7 @@ class TlogReader:
         back_off = _COLUMNS_BACK_OFF
         crc_hqx = binascii.crc_hqx
         unpack_ts = _TS.unpack_from
-        extras = _CRC_EXTRA_REV
+        extras = CRC_EXTRA_REV
         try:
             f = self.path.open("rb")
         except OSError as exc:
@@ -152,7 +153,7 @@ class TlogReader:
                 buf += chunk
                 n = len(buf)
                 # Every byte bit-reversed, once per chunk, for the CRC of the frames read in
-                # place (as frame_crc_ok does per frame; see decode.py): from where the
+                # place (as frame_crc_ok does per frame; see onboard.mavlink.framing): from where the
                 # per-record paths first need it (a columnar replay takes most of a chunk before).
                 rev: bytearray | None = None
                 revm = memoryview(b"")
@@ -271,7 +272,7 @@ class TlogReader:
 def _reversed_from(buf: bytearray, pos: int) -> tuple[bytearray, memoryview]:
     """buf with every byte from pos on bit-reversed (zeros before pos, never read), and a view."""
     rev = bytearray(pos)
-    rev += buf[pos:].translate(_REV8)
+    rev += buf[pos:].translate(REV8)
     return rev, memoryview(rev)
 
 

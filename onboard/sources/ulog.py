@@ -44,12 +44,12 @@ import io
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from onboard.errors import LogError
-from onboard.mavlink.decode import (
+from onboard.mavlink.limits import (
     MAX_POS_M,
     MAX_RATE_RADPS,
     MAX_SPEED_MPS,
@@ -69,6 +69,9 @@ from onboard.records import (
     VfrHud,
     euler_from_quaternion_wxyz,
 )
+
+if TYPE_CHECKING:
+    from pyulog import ULog  # (imported where a ULog is read: only a ULog replay needs pyulog)
 
 RATE_TOPICS = ("vehicle_angular_velocity", "vehicle_attitude", "sensor_combined")
 WIND_TOPICS = ("wind", "wind_estimate", "estimator_wind")
@@ -124,7 +127,7 @@ class _ReadTracker(io.RawIOBase):
         self.last_short = size is not None and size > 0 and 0 < len(data) < size
         return data
 
-    def readinto(self, buffer: Any) -> int:
+    def readinto(self, buffer: Any) -> int:  # (typeshed's Buffer, which has no item assignment)
         data = self.read(len(buffer))
         buffer[: len(data)] = data
         return len(data)
@@ -158,7 +161,7 @@ class UlogReader:
         for _, _, rec in heapq.merge(*self._streams, key=lambda e: (e[0], e[1])):
             yield rec
 
-    def _build(self, ulog: Any) -> list[list[tuple[int, int, Received]]]:
+    def _build(self, ulog: ULog) -> list[list[tuple[int, int, Received]]]:
         topics = _topics(ulog)
         plan: list[tuple[str, int, Callable[[Columns, int], list[Record]]]] = []
 
@@ -384,7 +387,7 @@ def read_ulog(path: str | os.PathLike[str]) -> UlogReader:
     return UlogReader(path)
 
 
-def _load(path: Path, counters: dict[str, int]) -> Any:
+def _load(path: Path, counters: dict[str, int]) -> ULog:
     try:
         size = path.stat().st_size
     except FileNotFoundError:
@@ -418,7 +421,7 @@ def _load(path: Path, counters: dict[str, int]) -> Any:
     return ulog
 
 
-def _topics(ulog: Any) -> dict[str, dict[int, Columns]]:
+def _topics(ulog: ULog) -> dict[str, dict[int, Columns]]:
     out: dict[str, dict[int, Columns]] = {}
     for d in ulog.data_list:
         if d.name in TOPICS and "timestamp" in d.data and len(d.data["timestamp"]):

@@ -14,7 +14,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from onboard.mavlink.decode import _CONVERTERS, _LAYOUT_IDS, Decoder, _Layout, frame_crc_ok, x25crc
+from onboard.mavlink.conversion import CONVERTERS as _CONVERTERS
+from onboard.mavlink.conversion import Layout as _Layout
+from onboard.mavlink.decode import Decoder
+from onboard.mavlink.framing import frame_crc_ok, x25crc
+from onboard.mavlink.limits import RULES
 
 
 def _reference_crc_ok(frame: bytearray) -> bool | None:
@@ -80,18 +84,22 @@ def test_frame_crc_ok_equals_the_pymavlink_reference_on_real_and_damaged_frames(
     assert checked == len(_CONVERTERS) * 2 * 20
 
 
-@pytest.mark.parametrize("msgid", sorted(_LAYOUT_IDS))
+@pytest.mark.parametrize("msgid", sorted(_CONVERTERS))
 @pytest.mark.parametrize("v1", [False, True])
 def test_layout_fields_equal_pymavlink_decode(msgid: int, v1: bool) -> None:
+    """The fields a converter reads (limits.RULES, in that order) as the Layout unpacks them
+    = pymavlink's decode of the same frame, trimmed MAVLink2 payloads and MAVLink1 included."""
     rng = np.random.default_rng(msgid)
-    layout = _Layout(mav.mavlink_map[msgid])
+    layout = _Layout(msgid)
     dec = mav.MAVLink(None)
     for _ in range(30):
         frame = _pack(_random_message(msgid, rng), seq=0, v1=v1)
         ref = dec.decode(bytearray(frame))
-        got = layout.fields(frame, signed=False)
-        for name in mav.mavlink_map[msgid].fieldnames:
-            assert getattr(got, name) == getattr(ref, name), name
+        got = layout.fields(frame, 6 if v1 else 10, len(frame) - 2)
+        names = RULES[msgid].fields
+        assert len(got) == len(names)
+        for name, value in zip(names, got, strict=True):
+            assert value == getattr(ref, name), name
 
 
 def test_feed_frame_equals_feed_on_a_stream_with_damaged_and_unknown_frames() -> None:

@@ -31,13 +31,13 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from onboard.errors import LogError
-from onboard.mavlink.decode import (
+from onboard.mavlink.decode import Decoder
+from onboard.mavlink.limits import (
     MAX_ANGLE_RAD,
     MAX_POS_M,
     MAX_RATE_RADPS,
     MAX_SPEED_MPS,
     MAX_WIND_MPS,
-    Decoder,
 )
 from onboard.records import VfrHud
 
