@@ -14,10 +14,21 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 from onboard.config import VIA_CHOICES, OnboardConfig, load_config, with_overrides
 from onboard.errors import ConnectionError_, GainFileError, LogError, OnboardError
+
+if TYPE_CHECKING:  # (imported by the commands that use them: the startup stays light)
+    from onboard.estimator import Estimator
+    from onboard.gain_file import GainFile
+    from onboard.pipeline import LiveSource
+    from onboard.sinks.base import Sink
+    from onboard.sinks.rerun_sink import RerunSink
+    from onboard.sources.tlog import TlogReader
+    from onboard.sources.ulog import UlogReader
+
+    _S = TypeVar("_S", bound=Sink)
 
 PROG = "python -m onboard"
 # The runtime's defaults measure the airspeed too (VFR_HUD; `synth --airspeed`, beyond the
@@ -183,7 +194,7 @@ def shipped_gain_path(name: str = SHIPPED_GAIN) -> Path:
     return Path(str(files("onboard").joinpath("data", name)))
 
 
-def load_gain(path: str | None, airframe: str | None = None) -> Any:
+def load_gain(path: str | None, airframe: str | None = None) -> GainFile:
     """Read the gain file (``None``: the shipped gPC gain). GainFileError (exit 3) otherwise:
     also when ``airframe`` (a TOML file) is not the one the gain was made for, or when the
     gain's step rate is outside MIN_RATE_HZ..MAX_RATE_HZ."""
@@ -213,7 +224,7 @@ def load_gain(path: str | None, airframe: str | None = None) -> Any:
     return gain
 
 
-def open_log(path: str) -> tuple[Any, str]:
+def open_log(path: str) -> tuple[TlogReader | UlogReader, str]:
     """(iterable of Received, kind) for a .tlog or .ulg; LogError (exit 4) when unreadable."""
     p = Path(path)
     try:
@@ -234,14 +245,14 @@ def open_log(path: str) -> tuple[Any, str]:
     return read_tlog(p), "tlog"
 
 
-def _make_sinks(cfg: OnboardConfig, *, default_stdout: bool) -> tuple[list[Any], list[Any]]:
+def _make_sinks(cfg: OnboardConfig, *, default_stdout: bool) -> tuple[list[Sink], list[Sink]]:
     """(file sinks, network/rerun sinks). Opens files and sockets: call after the gain
     and the input have been checked, so a bad input leaves no empty output behind."""
     from onboard.sinks import CsvSink, JsonlSink
 
     o = cfg.output
-    files: list[Any] = []
-    net: list[Any] = []
+    files: list[Sink] = []
+    net: list[Sink] = []
     signing_key = None
     if o.wind_cov is not None and o.wind_cov_signing_key is not None:
         from onboard.sinks.mavlink_sink import load_signing_key
@@ -273,16 +284,17 @@ def _make_sinks(cfg: OnboardConfig, *, default_stdout: bool) -> tuple[list[Any],
     return files, net
 
 
-def _named(sink: Any, name: str) -> Any:
+def _named(sink: _S, name: str) -> _S:
+    """``sink``, with ``description`` (its name in the summary) set to ``name`` unless it has one."""
     if not getattr(sink, "description", ""):
         try:
-            sink.description = name
+            setattr(sink, "description", name)  # noqa: B010 (a Sink need not declare it)
         except AttributeError:
             pass
     return sink
 
 
-def _rerun_sink(target: str) -> Any:
+def _rerun_sink(target: str) -> RerunSink:
     from onboard.sinks.rerun_sink import RerunSink
 
     if target.endswith(".rrd"):
@@ -298,7 +310,9 @@ def _rerun_sink(target: str) -> Any:
     return RerunSink.connect(target.partition("=")[2])
 
 
-def _estimator(gain: Any, cfg: OnboardConfig, expected_rate_hz: dict[str, float] | None = None) -> Any:
+def _estimator(
+    gain: GainFile, cfg: OnboardConfig, expected_rate_hz: dict[str, float] | None = None
+) -> Estimator:
     """The estimator; ``expected_rate_hz``: per stream, the rate requested on a live link."""
     from dataclasses import replace
 
@@ -343,7 +357,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     cfg = _config_from_args(args)
     gain = load_gain(cfg.gain, args.airframe)
     records, kind = open_log(args.log)
-    from onboard.pipeline import Pipeline, PipelineConfig, format_summary
+    from onboard.pipeline import Pipeline, PipelineConfig
+    from onboard.summary import format_summary
 
     est = _estimator(gain, cfg)
     files, net = _make_sinks(cfg, default_stdout=True)
@@ -372,7 +387,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     url = parse_link_url(cfg.link.connect)  # ConfigError before anything is opened
     gain = load_gain(cfg.gain, args.airframe)
-    from onboard.pipeline import Pipeline, PipelineConfig, format_summary
+    from onboard.pipeline import Pipeline, PipelineConfig
+    from onboard.summary import format_summary
 
     st = cfg.streams
     att_hz = max(st.attitude_hz, float(gain.meta.rate_hz)) if st.attitude_hz > 0 else 0.0
@@ -389,7 +405,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if cfg.link.via == "mavsdk":
         from onboard.sources.mavsdk_source import open_mavsdk_link
 
-        source: Any = open_mavsdk_link(url, **link_kw)
+        source: LiveSource = open_mavsdk_link(url, **link_kw)
     else:
         from onboard.sources.live import open_link
 
@@ -405,7 +421,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                                        sink_rows=cfg.queues.sink_rows,
                                        status_interval_s=cfg.status_interval_s))
 
-    def opened(src: Any) -> None:
+    def opened(src: LiveSource) -> None:
         verb = "listening on" if url.kind == "udpin" else "connected to"
         _say(f"{verb} {src.description}")
 

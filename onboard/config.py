@@ -70,9 +70,16 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from onboard.errors import ConfigError
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+    from onboard.estimator import EstimatorConfig
+
+    _D = TypeVar("_D", bound=DataclassInstance)
 
 VIA_CHOICES = ("pymavlink", "mavsdk")
 
@@ -159,7 +166,7 @@ class OnboardConfig:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
 
 
-_SECTIONS: dict[str, type] = {
+_SECTIONS: dict[str, type[DataclassInstance]] = {
     "link": LinkConfig,
     "streams": StreamConfig,
     "output": OutputConfig,
@@ -170,12 +177,12 @@ _SECTIONS: dict[str, type] = {
 _PATH_KEYS = {"gain", "summary_json", "output.csv", "output.jsonl"}
 
 
-def _type_name(tp: Any) -> str:
+def _type_name(tp: object) -> str:
     s = str(tp)
     return {"float": "a number", "int": "an integer", "bool": "true or false"}.get(s, "a string")
 
 
-def _coerce(key: str, value: Any, tp: Any) -> Any:
+def _coerce(key: str, value: object, tp: object) -> bool | int | float | str | None:
     """Check one TOML value against the field's annotation (a string under PEP 563)."""
     t = str(tp)
     base = t.replace(" | None", "")
@@ -198,7 +205,7 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
     raise ConfigError(f"config key '{key}': expected {_type_name(base)}, got {value!r}")
 
 
-def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
+def _build(cls: type[_D], data: Mapping[str, Any], prefix: str) -> _D:
     known = {f.name: f for f in fields(cls)}
     kwargs: dict[str, Any] = {}
     for k, v in data.items():
@@ -295,11 +302,11 @@ def validate(cfg: OnboardConfig) -> OnboardConfig:
         raise ConfigError(f"config key 'link.via': expected one of {', '.join(VIA_CHOICES)}, "
                           f"got {cfg.link.via!r}")
     for key in ("link.sysid", "output.wind_cov_sysid"):
-        v = _get(cfg, key)
+        v = _get_int(cfg, key)
         if not 1 <= v <= 255:
             raise ConfigError(f"config key '{key}': must be in 1..255, got {v}")
     for key in ("link.compid", "output.wind_cov_compid", "output.wind_cov_link_id"):
-        v = _get(cfg, key)
+        v = _get_int(cfg, key)
         if not 0 <= v <= 255:
             raise ConfigError(f"config key '{key}': must be in 0..255, got {v}")
     for f in fields(StreamConfig):
@@ -308,7 +315,7 @@ def validate(cfg: OnboardConfig) -> OnboardConfig:
             if not 0 <= v <= 1000:
                 raise ConfigError(f"config key 'streams.{f.name}': must be in 0..1000 Hz, got {v}")
     for key in ("queues.intake_batches", "queues.sink_rows"):
-        v = _get(cfg, key)
+        v = _get_int(cfg, key)
         if not 1 <= v <= 1_000_000:
             raise ConfigError(f"config key '{key}': must be in 1..1000000, got {v}")
     for f in fields(EstimatorSettings):
@@ -331,14 +338,16 @@ def validate(cfg: OnboardConfig) -> OnboardConfig:
     return cfg
 
 
-def _get(cfg: OnboardConfig, key: str) -> Any:
-    obj: Any = cfg
+def _get_int(cfg: OnboardConfig, key: str) -> int:
+    """The integer setting at dotted ``key`` (e.g. ``link.sysid``)."""
+    obj: object = cfg
     for part in key.split("."):
         obj = getattr(obj, part)
+    assert isinstance(obj, int)  # (_coerce made it so)
     return obj
 
 
-def estimator_config(s: EstimatorSettings) -> Any:
+def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
     """The :class:`onboard.estimator.EstimatorConfig` for these settings (imported here,
     lazily, so that loading a config stays cheap)."""
     from onboard.estimator import EstimatorConfig

@@ -1,4 +1,4 @@
-"""Track frame, nominal track and validity of the LTI model (DESIGN.md, "Runtime design problems").
+"""Track frame, nominal track and validity of the LTI model: how a real flight is mapped onto it.
 
 The linear model is about straight, level flight heading north at the trim airspeed in still
 air (Eq. 17). A real flight is a sequence of straight segments in other directions, joined by
@@ -11,8 +11,9 @@ turns. For each segment:
   Delta theta = theta - theta_trim, Delta psi = wrap(psi - psi_s), body rates as they are;
 - the wind estimate (and covariance) comes back to NED as w_NED = R_z(psi_s) w_T, R Sigma R^T.
 The model is valid only near that condition: bank, yaw rate, pitch and heading departures past
-configurable limits mark a step invalid with the reason, and a new segment starts once the
-flight has been straight again for `settle_s`.
+the limits of EnvelopeConfig mark a step invalid with the reason (the checks:
+onboard.gating.ValidityGate.envelope_problem), and a new segment starts once the flight has
+been straight again for `settle_s`.
 """
 
 from __future__ import annotations
@@ -55,24 +56,6 @@ class Segment:
     cos_psi: float = 1.0  # cos(psi_s), sin(psi_s): R_ned_from_track's entries, as floats
     sin_psi: float = 0.0
     X0_floats: tuple[float, float, float] = (0.0, 0.0, 0.0)  # X0_ned_m, as floats
-
-
-def envelope_violation(
-    phi: float, theta: float, psi: float, r: float, speed_mps: float | None,
-    theta_trim: float, v_trim: float, cfg: EnvelopeConfig, segment: Segment | None,
-) -> str:  # fmt: skip
-    """'' inside the envelope, else a one-line reason."""
-    if abs(phi) > cfg.max_bank_rad:
-        return f"turn: bank {math.degrees(phi):.1f} deg"
-    if abs(r) > cfg.max_yaw_rate_radps:
-        return f"turn: yaw rate {math.degrees(r):.1f} deg/s"
-    if abs(theta - theta_trim) > cfg.max_pitch_dev_rad:
-        return f"out of envelope: pitch {math.degrees(theta):.1f} deg"
-    if speed_mps is not None and speed_mps < cfg.min_speed_fraction * v_trim:
-        return f"out of envelope: speed {speed_mps:.1f} m/s (fixed-wing model needs ~{v_trim:.1f})"
-    if segment is not None and abs(wrap_pi(psi - segment.psi_s)) > cfg.max_heading_dev_rad:
-        return "heading left the segment"
-    return ""
 
 
 def start_segment(t_s: float, psi: float, X_ned: np.ndarray) -> Segment:

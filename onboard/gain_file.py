@@ -59,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.lib.npyio import NpzFile
 from numpy.typing import ArrayLike, NDArray
 
 from onboard.errors import GainFileError
@@ -288,7 +289,7 @@ def _now_utc_iso() -> str:
     return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
-def _json_default(obj: Any) -> Any:
+def _json_default(obj: object) -> object:
     """numpy scalars and arrays in metadata become plain JSON numbers and lists."""
     if isinstance(obj, np.generic | np.ndarray):
         return obj.tolist()
@@ -335,7 +336,7 @@ def _fail(path: Path, reason: str) -> GainFileError:
     return GainFileError(f"gain file {path}: {reason}")
 
 
-def _open_archive(p: Path) -> Any:
+def _open_archive(p: Path) -> NpzFile:
     if not p.exists():
         raise _fail(p, "not found")
     if not p.is_file():
@@ -356,7 +357,7 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-def _member(p: Path, npz: Any, name: str) -> NDArray[Any]:
+def _member(p: Path, npz: NpzFile, name: str) -> NDArray[Any]:
     if name not in npz.files:
         raise _fail(p, f"missing array '{name}'")
     try:
@@ -365,7 +366,7 @@ def _member(p: Path, npz: Any, name: str) -> NDArray[Any]:
         raise _fail(p, f"corrupt archive member '{name}' ({_one_line(exc)})") from exc
 
 
-def _read_meta_doc(p: Path, npz: Any) -> dict[str, Any]:
+def _read_meta_doc(p: Path, npz: NpzFile) -> dict[str, Any]:
     raw = _member(p, npz, META_KEY)
     if raw.dtype != np.uint8 or raw.ndim != 1:
         raise _fail(p, f"'{META_KEY}' must be a uint8 vector, got {raw.dtype} {raw.shape}")

@@ -128,36 +128,49 @@ class StreamHealth:
 
     def problem(self, name: str, t: float) -> str | None:
         """Why the stream cannot be trusted at step time t (s), or None."""
-        t_first = self.t_first
+        return first_problem(((name, self),), t)
+
+    def as_dict(self) -> dict[str, float | None]:
+        return {"expected_hz": self.expected_hz, "established_hz": self.baseline_hz}
+
+
+def first_problem(judged: Sequence[tuple[str, StreamHealth]], t: float) -> str | None:
+    """The first problem of the streams ``judged`` ((name, health) pairs) at step time t (s):
+    :meth:`StreamHealth.problem` of each in turn, in one call (the estimator's every step).
+    Every stream is judged (its hysteresis needs each verdict); the reasons after the first
+    are not written out."""
+    first = None
+    for name, h in judged:
+        t_first = h.t_first
         if t_first is None:
-            return None
-        w = self.w
-        times = self.times
+            continue
+        w = h.w
+        times = h.times
         t_min = t - w
         while times and times[0] <= t_min:  # later steps are later: never needed again
             times.popleft()
         if t - t_first < w:
-            return None
+            continue
         n = len(times)
         n_bad = 0
-        if self.dropped:
-            _trim(self.dropped, t_min)
-            n_bad = len(self.dropped)
-        if n_bad and n_bad > self.cfg.max_link_fault_fraction * (n + n_bad):
-            return f"link: {name} {100.0 * n_bad / (n + n_bad):.0f} % of samples duplicated or reordered"
-        expected = self.expected_hz or self.baseline_hz
+        if h.dropped:
+            _trim(h.dropped, t_min)
+            n_bad = len(h.dropped)
+        cfg = h.cfg
+        if n_bad and n_bad > cfg.max_link_fault_fraction * (n + n_bad):
+            if first is None:
+                first = f"link: {name} {100.0 * n_bad / (n + n_bad):.0f} % of samples duplicated or reordered"
+            continue
+        expected = h.expected_hz or h.baseline_hz
         if expected is None:
-            return None
+            continue
         rate = n / w
-        limit = self.cfg.clear_rate_fraction if self.slow else self.cfg.min_rate_fraction
-        self.slow = rate < limit * expected
-        if not self.slow:
-            return None
-        what = "requested" if self.expected_hz is not None else "established"
-        return f"rate: {name} {rate:.1f} Hz, {what} {expected:.1f} Hz"
-
-    def as_dict(self) -> dict[str, float | None]:
-        return {"expected_hz": self.expected_hz, "established_hz": self.baseline_hz}
+        limit = cfg.clear_rate_fraction if h.slow else cfg.min_rate_fraction
+        h.slow = slow = rate < limit * expected
+        if slow and first is None:
+            what = "requested" if h.expected_hz is not None else "established"
+            first = f"rate: {name} {rate:.1f} Hz, {what} {expected:.1f} Hz"
+    return first
 
 
 def _trim(q: deque[float], t_min: float) -> None:

@@ -477,7 +477,7 @@ class Decoder:
             self._last_boot_us[key] = record.time_boot_us  # type: ignore[union-attr,assignment]
         elif timed == 2:
             record = self._unwrap_time(record, key)  # type: ignore[arg-type]
-        if times is not None:  # the time the pipeline's rate meter notes (pipeline.record_time_s)
+        if times is not None:  # the time the pipeline's rate meter notes (onboard.record_kinds.record_time_s)
             rt = recv if recv is not None else (record.time_boot_us * 1e-6 if timed else None)  # type: ignore[union-attr,operator]
             if rt is not None:
                 _note(times, name, rt)

@@ -1,228 +1,18 @@
-"""What every sink receives: one EstimateRow per filter step, valid or not.
-
-Frames and units: NED (north, east, down), m/s for the wind, m²/s² for (co)variances,
-``time_s`` in seconds since the first sample of the run (the pipeline defines the origin;
-sinks write it as given so replay and live runs of the same log give the same rows).
+"""The sink side of the estimator's output: the Sink protocol, FanOut, and the plumbing the
+text sinks (CSV, JSON lines) share. The rows themselves (EstimateRow and its invariants) are
+the core's: :mod:`onboard.rows`.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TextIO, runtime_checkable
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from typing import Protocol, TextIO, runtime_checkable
 
 from onboard.errors import ConfigError
-
-_NAN3 = (math.nan, math.nan, math.nan)
-
-
-def _ro(a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
-    """A read-only float64 copy of ``a`` (``np.array(a, dtype=float64, copy=True)``)."""
-    if type(a) is np.ndarray and a.dtype is _F64:
-        out = a.copy("K")  # what np.array(a, copy=True) does, without its argument parsing
-    else:
-        out = np.array(a, dtype=np.float64, copy=True)
-    if out.shape != shape:
-        raise ValueError(f"EstimateRow.{name} must have shape {shape}, got {out.shape}")
-    out.setflags(write=False)
-    return out
-
-
-_F64 = np.dtype(np.float64)
-_isfinite = math.isfinite
-_new = object.__new__
-
-
-def _read_only_view(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    a.setflags(write=False)
-    return a[...]  # a view of a read-only array cannot be made writeable
-
-
-#: Read-only NaN arrays for the invalid rows of EstimateRow.handed_over (shared by all of them).
-NAN3_RO = _NAN3_RO = _read_only_view(np.full(3, math.nan))
-NAN33_RO = _read_only_view(np.full((3, 3), math.nan))
-
-
-@dataclass(frozen=True)
-class EstimateRow:
-    """One output row.
-
-    wind_ned_mps: mean wind (N, E, D), m/s; NaN when invalid.
-    var_ned_m2ps2: variance of each component from parametric uncertainty, m²/s².
-    cov_ned: full 3×3 covariance in NED, m²/s² (var_ned_m2ps2 is its diagonal).
-    reason: why the row is invalid ("" when valid; never empty when invalid).
-    parametric: False when no parameter variance is available (nominal filter): the zero
-        variance then means "not computed", not "certain".
-    position_ned_m: optional vehicle position (N, E, D) for the 3D track (rerun sink).
-    time_usec: optional MAVLink timestamp for WIND_COV (default round(time_s·1e6)).
-    alt_msl_m: optional altitude (MSL) for WIND_COV.wind_alt (NaN when unknown).
-    """
-
-    time_s: float
-    valid: bool
-    wind_ned_mps: NDArray[np.float64]
-    var_ned_m2ps2: NDArray[np.float64]
-    cov_ned: NDArray[np.float64]
-    reason: str
-    parametric: bool
-    position_ned_m: NDArray[np.float64] | None = None
-    time_usec: int | None = None
-    alt_msl_m: float | None = None
-
-    def __post_init__(self) -> None:
-        # Normalized in the instance dict (what object.__setattr__ does on a frozen dataclass).
-        d = self.__dict__
-        d["time_s"] = float(self.time_s)
-        d["valid"] = valid = bool(self.valid)
-        d["parametric"] = bool(self.parametric)
-        d["wind_ned_mps"] = wind = _ro(self.wind_ned_mps, (3,), "wind_ned_mps")
-        d["var_ned_m2ps2"] = _ro(self.var_ned_m2ps2, (3,), "var_ned_m2ps2")
-        d["cov_ned"] = _ro(self.cov_ned, (3, 3), "cov_ned")
-        if self.position_ned_m is not None:
-            d["position_ned_m"] = _ro(self.position_ned_m, (3,), "position_ned_m")
-        reason = self.reason
-        if "\n" in reason or "\r" in reason:
-            raise ValueError("EstimateRow.reason must be one line")
-        if valid and not all(map(_isfinite, wind.tolist())):
-            raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
-        if not valid and not reason:
-            raise ValueError("an invalid EstimateRow needs a reason")
-
-    @classmethod
-    def handed_over(
-        cls,
-        time_s: float,
-        valid: bool,
-        wind_ned_mps: NDArray[np.float64],
-        var_ned_m2ps2: NDArray[np.float64],
-        cov_ned: NDArray[np.float64],
-        reason: str,
-        parametric: bool,
-        position_ned_m: NDArray[np.float64] | None = None,
-        time_usec: int | None = None,
-        alt_msl_m: float | None = None,
-    ) -> EstimateRow:
-        """The row ``EstimateRow(...)`` makes, for float64 arrays of the right shapes that the
-        caller hands over (it keeps no reference it writes through): they are made read-only
-        where they are instead of copied (the estimator's per-step path). Same checks."""
-        for a, shape in ((wind_ned_mps, (3,)), (var_ned_m2ps2, (3,)), (cov_ned, (3, 3)),
-                         (_NAN3_RO if position_ned_m is None else position_ned_m, (3,))):  # fmt: skip
-            if type(a) is not np.ndarray or a.dtype is not _F64 or a.shape != shape:
-                raise ValueError(f"EstimateRow.handed_over: a float64 array of shape {shape} expected")
-            a.setflags(write=False)
-        if "\n" in reason or "\r" in reason:
-            raise ValueError("EstimateRow.reason must be one line")
-        if valid and not all(map(_isfinite, wind_ned_mps.tolist())):
-            raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
-        if not valid and not reason:
-            raise ValueError("an invalid EstimateRow needs a reason")
-        row = _new(cls)
-        row.__dict__.update(
-            time_s=float(time_s), valid=bool(valid), wind_ned_mps=wind_ned_mps, var_ned_m2ps2=var_ned_m2ps2,
-            cov_ned=cov_ned, reason=reason, parametric=bool(parametric), position_ned_m=position_ned_m,
-            time_usec=time_usec, alt_msl_m=alt_msl_m,
-        )  # fmt: skip
-        return row
-
-    @classmethod
-    def from_cov(
-        cls,
-        time_s: float,
-        wind_ned_mps: ArrayLike,
-        cov_ned: ArrayLike,
-        parametric: bool,
-        **optional: Any,
-    ) -> EstimateRow:
-        """A valid row; the variances are the covariance's diagonal."""
-        cov = np.asarray(cov_ned, dtype=np.float64)
-        return cls(
-            time_s=time_s,
-            valid=True,
-            wind_ned_mps=np.asarray(wind_ned_mps, dtype=np.float64),
-            var_ned_m2ps2=np.diag(cov).copy() if cov.shape == (3, 3) else cov,
-            cov_ned=cov,
-            reason="",
-            parametric=parametric,
-            **optional,
-        )
-
-    @classmethod
-    def invalid(cls, time_s: float, reason: str, **optional: Any) -> EstimateRow:
-        """An invalid row: NaN wind, variance and covariance, with its reason."""
-        return cls(
-            time_s=time_s,
-            valid=False,
-            wind_ned_mps=np.array(_NAN3),
-            var_ned_m2ps2=np.array(_NAN3),
-            cov_ned=np.full((3, 3), math.nan),
-            reason=reason,
-            parametric=False,
-            **optional,
-        )
-
-
-def step_row(
-    time_s: float, wind_ned_mps: NDArray[np.float64], cov_ned: NDArray[np.float64], parametric: bool,
-    position_ned_m: NDArray[np.float64], time_usec: int,
-) -> EstimateRow:  # fmt: skip
-    """The valid row ``EstimateRow.handed_over`` makes of the estimator's own fresh float64
-    arrays (wind (3,), covariance (3, 3), position (3,), shapes by construction): made
-    read-only where they are, the variance a read-only view of the covariance's diagonal.
-    Checked as handed_over checks a valid row (finite wind)."""
-    if not _isfinite(sum(wind_ned_mps.tolist())) and not all(map(_isfinite, wind_ned_mps.tolist())):
-        raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
-    wind_ned_mps.setflags(write=False)
-    cov_ned.setflags(write=False)
-    position_ned_m.setflags(write=False)
-    row = _new(EstimateRow)
-    row.__dict__.update(
-        time_s=time_s, valid=True, wind_ned_mps=wind_ned_mps, var_ned_m2ps2=cov_ned.diagonal(),
-        cov_ned=cov_ned, reason="", parametric=parametric, position_ned_m=position_ned_m,
-        time_usec=time_usec, alt_msl_m=None,
-    )  # fmt: skip
-    return row
-
-
-def step_rows(
-    times_s: Sequence[float], winds: NDArray[np.float64], covs: NDArray[np.float64], parametric: bool,
-    positions: NDArray[np.float64], times_usec: Sequence[int],
-) -> list[EstimateRow]:  # fmt: skip
-    """:func:`step_row` of each of k steps, from the estimator's fresh (k, 3), (k, 3, 3) and
-    (k, 3) arrays: the rows hold read-only views of them (the blocks are made read-only)."""
-    if not bool(np.isfinite(winds).all()):
-        raise ValueError("a valid EstimateRow needs a finite wind_ned_mps")
-    for a in (winds, covs, positions):
-        a.setflags(write=False)
-    rows = []
-    new = _new
-    for t, w, c, x, tu in zip(times_s, winds, covs, positions, times_usec, strict=True):
-        row = new(EstimateRow)
-        row.__dict__.update(
-            time_s=t, valid=True, wind_ned_mps=w, var_ned_m2ps2=c.diagonal(), cov_ned=c, reason="",
-            parametric=parametric, position_ned_m=x, time_usec=tu, alt_msl_m=None,
-        )  # fmt: skip
-        rows.append(row)
-    return rows
-
-
-def invalid_step_row(time_s: float, reason: str, parametric: bool, time_usec: int) -> EstimateRow:
-    """The invalid row ``EstimateRow.handed_over`` makes with the shared read-only NaN arrays
-    (no position): a one-line, non-empty reason is checked."""
-    if not reason or "\n" in reason or "\r" in reason:
-        raise ValueError("an invalid EstimateRow needs a one-line reason")
-    row = _new(EstimateRow)
-    row.__dict__.update(
-        time_s=time_s, valid=False, wind_ned_mps=_NAN3_RO, var_ned_m2ps2=_NAN3_RO, cov_ned=NAN33_RO,
-        reason=reason, parametric=parametric, position_ned_m=None, time_usec=time_usec, alt_msl_m=None,
-    )  # fmt: skip
-    return row
+from onboard.rows import EstimateRow
 
 
 @runtime_checkable
@@ -232,6 +22,14 @@ class Sink(Protocol):
     def write(self, row: EstimateRow) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class BatchSink(Sink, Protocol):
+    """A sink that also takes a burst of rows in one call (the columnar replay hands its rows
+    over in bursts): the same output as ``write`` of each row in turn, less per-row overhead."""
+
+    def write_many(self, rows: Sequence[EstimateRow]) -> None: ...
 
 
 class FanOut:
@@ -267,9 +65,9 @@ def open_text_destination(dest: str | os.PathLike[str] | TextIO | None) -> tuple
     """(stream, owned). ``None`` or ``"-"`` is stdout (not closed by the sink)."""
     if dest is None or (isinstance(dest, str) and dest == "-"):
         return sys.stdout, False
-    if hasattr(dest, "write"):
-        return dest, False  # type: ignore[return-value]
-    p = Path(dest)  # type: ignore[arg-type]
+    if not isinstance(dest, str | os.PathLike):  # a stream (it has ``write``)
+        return dest, False
+    p = Path(dest)
     try:
         # Line-buffered, and the sinks also flush after every row: a kill loses at most
         # the row being written.

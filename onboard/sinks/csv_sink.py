@@ -18,7 +18,8 @@ import os
 from collections.abc import Sequence
 from typing import TextIO
 
-from onboard.sinks.base import EstimateRow, flush_stream, fmt_float, open_text_destination
+from onboard.rows import EstimateRow
+from onboard.sinks.base import flush_stream, fmt_float, open_text_destination
 
 CSV_HEADER: tuple[str, ...] = (
     "time_s", "valid", "wind_n", "wind_e", "wind_d", "var_n", "var_e", "var_d", "reason",

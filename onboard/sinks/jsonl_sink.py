@@ -20,7 +20,8 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from onboard.sinks.base import EstimateRow, flush_stream, open_text_destination
+from onboard.rows import EstimateRow
+from onboard.sinks.base import flush_stream, open_text_destination
 
 _NUM_KEYS = ("wind_n", "wind_e", "wind_d", "var_n", "var_e", "var_d")
 

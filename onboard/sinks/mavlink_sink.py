@@ -51,7 +51,7 @@ from typing import Any
 
 from onboard.errors import ConfigError, ConnectionError_
 from onboard.mavlink.encode import Encoder
-from onboard.sinks.base import EstimateRow
+from onboard.rows import EstimateRow
 
 DEFAULT_DESTINATION = "udpout:127.0.0.1:14550"
 DEFAULT_SYSID = 1

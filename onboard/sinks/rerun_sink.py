@@ -45,11 +45,15 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
 
 from onboard.errors import ConfigError, ConnectionError_
-from onboard.sinks.base import EstimateRow
+from onboard.rows import EstimateRow
+
+if TYPE_CHECKING:  # (rerun is imported only when a sink is created)
+    import rerun.blueprint as rrb
 
 APPLICATION_ID = "windgpc"
 DEFAULT_VIEWER_PORT = 9876
@@ -57,7 +61,7 @@ _COMPONENTS = ("n", "e", "d")
 _COLORS = {"n": (31, 119, 180), "e": (44, 160, 44), "d": (214, 39, 40)}
 
 
-def _import_rerun() -> Any:
+def _import_rerun() -> ModuleType:
     try:
         import rerun as rr
     except ImportError as exc:  # pragma: no cover - depends on the install
@@ -65,7 +69,7 @@ def _import_rerun() -> Any:
     return rr
 
 
-def make_blueprint() -> Any:
+def make_blueprint() -> rrb.Blueprint:
     """N/E/D time series with ±2σ, the 3D track with wind arrows, validity."""
     import rerun.blueprint as rrb
 

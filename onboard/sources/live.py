@@ -25,7 +25,7 @@ SERVO_OUTPUT_RAW (10 Hz), HEARTBEAT (1 Hz). ``check_after_s`` later, each reques
 arriving at less than half its rate is requested again (``max_request_rounds`` in all);
 COMMAND_ACKs for the requests are counted by result.
 
-Rates are measured per message type as records arrive (:class:`~onboard.pipeline.RateMeter`,
+Rates are measured per message type as records arrive (:class:`~onboard.rates.RateMeter`,
 wall clock), before the pipeline's queue: these are the rates the link actually delivers.
 Records keep the autopilot's timestamps (``time_boot_us``); ``recv_time_s`` is Unix time.
 """
@@ -47,7 +47,8 @@ from typing import Any
 from onboard.errors import ConfigError, ConnectionError_
 from onboard.mavlink.decode import Decoder
 from onboard.mavlink.encode import Encoder
-from onboard.pipeline import RateMeter, record_kind
+from onboard.rates import RateMeter
+from onboard.record_kinds import record_kind
 from onboard.records import CommandAck, Heartbeat, Received
 
 MSG_ID = {"HEARTBEAT": 0, "ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "SERVO_OUTPUT_RAW": 36, "VFR_HUD": 74}

@@ -1,7 +1,8 @@
 """``--via mavsdk``: the live link through MAVSDK 4.1 (ctypes ``libcmavsdk``), imported lazily.
 
 MAVSDK's telemetry plugin drops the autopilot's timestamps on its angular-rate and
-position streams (DESIGN.md, traps), so this source uses MAVSDK's raw-message interface,
+position streams (it hands over values without ``time_boot_ms`` / ``time_usec``, and the
+estimator aligns the streams on those times), so this source uses MAVSDK's raw-message interface,
 the **MavlinkDirect** plugin: ``subscribe_message("")`` hands over every message with its
 header ids and its fields as JSON (``time_boot_ms``, ``time_usec`` included), and
 ``send_message`` sends ours.
@@ -59,7 +60,8 @@ def mavsdk_url(url: LinkUrl) -> str:
     return f"{scheme}://{host}:{url.port}"
 
 
-def _num(v: Any, integer: bool) -> Any:
+def _num(v: Any, integer: bool) -> int | float:
+    """A MAVSDK JSON field value as pymavlink packs it (a missing one: 0, or NaN for a float)."""
     if v is None:
         return 0 if integer else math.nan
     if integer:

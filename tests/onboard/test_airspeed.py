@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from offline_synth.augment import AIRSPEED_STATE, AugmentConfig, augment, measurement_matrix
-from onboard.estimator import Estimator
+from onboard.estimator import Estimator, FilterStepInput
 from onboard.gain_file import GainFile, read_gain_file
 from onboard.records import Received, VfrHud
 from onboard.sources.tlog import read_tlog
@@ -105,14 +105,21 @@ def last_t(recs: list[Received]) -> int:
 
 
 def test_ulog_airspeed_topic_is_read(tmp_path: Path) -> None:
-    # Source: the ULog reader maps airspeed_validated / airspeed .true_airspeed_m_s to VfrHud
-    # with the topic's timestamp; checked on the real PX4 logs that have it (skip otherwise).
+    """The ULog reader maps airspeed_validated (else airspeed) .true_airspeed_m_s to VfrHud with
+    the topic's timestamp: checked on the real PX4 logs that have it (skip otherwise).
+
+    Source: pyulog's own decoding of the same topic (the reference ULog parser): the lowest
+    instance of the first topic of onboard.sources.ulog.AIRSPEED_TOPICS present, its finite
+    values within the reader's sanity limit (1000 m/s, 10 MAX_WIND_MPS), float32 widened to
+    float64 (exact): the same (timestamp, airspeed) pairs, value for value."""
     real = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
     logs = sorted(real.glob("*.ulg")) if real.is_dir() else []
     if not logs:
         pytest.skip("../shared/data/real is absent")
+    from pyulog import ULog
+
     from onboard.errors import LogError
-    from onboard.sources.ulog import read_ulog
+    from onboard.sources.ulog import AIRSPEED_TOPICS, read_ulog
 
     found = False
     for p in logs:
@@ -122,9 +129,41 @@ def test_ulog_airspeed_topic_is_read(tmp_path: Path) -> None:
         except LogError:  # a corrupt log: the reader's own tests cover it
             continue
         hud = [r for r in recs if isinstance(r, VfrHud)]
-        if hud:
-            found = True
-            assert all(isinstance(h.time_boot_us, int) for h in hud)
-            assert all(np.isfinite(h.airspeed_mps) for h in hud)
+        if not hud:
+            continue
+        found = True
+        ulog = ULog(str(p))
+        topic = next(t for t in AIRSPEED_TOPICS if any(d.name == t for d in ulog.data_list))
+        data = min((d for d in ulog.data_list if d.name == topic), key=lambda d: d.multi_id).data
+        v = data["true_airspeed_m_s"].astype(np.float64)
+        keep = np.isfinite(v) & (np.abs(v) <= 1000.0)
+        expected = sorted(zip(data["timestamp"][keep].tolist(), v[keep].tolist(), strict=True))
+        got = sorted((h.time_boot_us, h.airspeed_mps) for h in hud)
+        assert got == expected, p.name
     if not found:
         pytest.skip("no real ULog with an airspeed topic")
+
+
+def test_airspeed_perturbation_is_vfr_hud_minus_trim(records: list[Received]) -> None:
+    """Every filter step of an airspeed gain is fed Delta V_a = V_a - V_trim (the 10th entry of
+    dy), V_a the newest VFR_HUD airspeed fed before the step.
+
+    Source, in closed form: the measurement's definition (offline_synth.augment: Delta V_a =
+    Delta u_r at trim, the model's airspeed perturbation about V_trim = the gain's
+    trim_airspeed_mps); the same float subtraction, so equal exactly."""
+    gain = _shipped("mtd_gpc_va.npz")
+    v_trim = gain.meta.trim_airspeed_mps
+    newest: list[float] = []  # the airspeed of the newest VFR_HUD fed so far
+    fed: list[tuple[float, float]] = []  # (dy[9], V_a newest at the step) of each filter step
+
+    def observe(s: FilterStepInput) -> None:
+        fed.append((s.dy[9], newest[-1]))
+
+    est = Estimator(gain, observer=observe)
+    for r in records:
+        est.feed(r)
+        if isinstance(r.record, VfrHud):
+            newest.append(r.record.airspeed_mps)
+    assert len(fed) == est.counters.valid_steps > 0.5 * est.counters.steps
+    assert all(dva == va - v_trim for dva, va in fed)
+    assert len({dva for dva, _ in fed}) > 10  # the airspeed varies in turbulence: not a constant

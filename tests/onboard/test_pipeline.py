@@ -31,12 +31,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from onboard.estimator import Estimator
 from onboard.gain_file import GainFile, read_gain_file, write_gain_file
-from onboard.pipeline import Pipeline, PipelineConfig, QueuedSink, RateMeter, format_summary
+from onboard.pipeline import Pipeline, PipelineConfig
+from onboard.rates import RateMeter
 from onboard.records import Received
-from onboard.sinks import EstimateRow, JsonlSink
+from onboard.rows import EstimateRow
+from onboard.sinks import JsonlSink
 from onboard.sinks.jsonl_sink import parse_jsonl_line
+from onboard.sinks.queued import QueuedSink
 from onboard.sources.live import open_link, parse_link_url, stream_plan
 from onboard.sources.tlog import read_tlog
+from onboard.summary import format_summary
 
 
 # ---------------------------------------------------------------------------- fixtures

@@ -23,16 +23,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from onboard.cli import load_gain
 from onboard.estimator import Estimator
 from onboard.mavlink.decode import _FAST_FIELDS, _MSG_NAMES, Decoder, frame_crc_ok
-from onboard.pipeline import (
-    COUNT_ONLY_MESSAGES,
-    Pipeline,
-    PipelineConfig,
-    RateMeter,
-    record_kind,
-    record_time_s,
-)
+from onboard.pipeline import COUNT_ONLY_MESSAGES, Pipeline, PipelineConfig
+from onboard.rates import RateMeter
+from onboard.record_kinds import record_kind, record_time_s
 from onboard.records import Received
-from onboard.sinks.base import EstimateRow
+from onboard.rows import EstimateRow
 from onboard.sources.tlog import read_tlog
 
 # Values that hit every check of the converters: NaN, ±inf, past the limits, near them.
@@ -234,7 +229,7 @@ def test_batched_replay_equals_a_record_by_record_replay(tmp_path: Path, gain_na
 def test_handed_over_row_equals_the_constructed_one() -> None:
     """EstimateRow.handed_over = EstimateRow(...) (fields, values, read-only arrays), with the
     same refusals (reference: the dataclass constructor and its __post_init__)."""
-    from onboard.sinks.base import NAN3_RO, NAN33_RO
+    from onboard.rows import NAN3_RO, NAN33_RO
 
     rng = np.random.default_rng(15)
     w, v, c, x = rng.standard_normal(3), rng.random(3), rng.standard_normal((3, 3)), rng.standard_normal(3)

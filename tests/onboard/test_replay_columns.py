@@ -27,11 +27,12 @@ from onboard.cli import load_gain
 from onboard.estimator import Estimator
 from onboard.fastpath import columns
 from onboard.fastpath.columns import ColumnBatch
-from onboard.mavlink.decode import _FAST, _Reject
 from onboard.fastpath.vectorized import crc_many, struct_dtype
+from onboard.mavlink.conversion import FAST as _FAST
+from onboard.mavlink.limits import Reject as _Reject
 from onboard.pipeline import COUNT_ONLY_MESSAGES, Pipeline, PipelineConfig
 from onboard.records import Received
-from onboard.sinks.base import EstimateRow, invalid_step_row, step_row
+from onboard.rows import EstimateRow, invalid_step_row, step_row
 from onboard.sources.tlog import read_tlog
 from tests.onboard.test_replay_batches import _flight_with_damage, _ListSink, _message, _stream
 
@@ -239,7 +240,7 @@ def test_feed_columns_declines_what_it_cannot_take() -> None:
 
 def test_step_rows_equal_handed_over_rows() -> None:
     """step_row / invalid_step_row = EstimateRow.handed_over (fields, values, read-only arrays)."""
-    from onboard.sinks.base import NAN3_RO, NAN33_RO
+    from onboard.rows import NAN3_RO, NAN33_RO
 
     rng = np.random.default_rng(25)
     w, c, x = rng.standard_normal(3), rng.standard_normal((3, 3)), rng.standard_normal(3)

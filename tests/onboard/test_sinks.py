@@ -20,7 +20,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.errors import ConfigError, ConnectionError_
-from onboard.sinks import CSV_HEADER, CsvSink, EstimateRow, FanOut, JsonlSink, Sink
+from onboard.rows import EstimateRow
+from onboard.sinks import CSV_HEADER, CsvSink, FanOut, JsonlSink, Sink
 from onboard.sinks.jsonl_sink import parse_jsonl_line
 from onboard.sinks.mavlink_sink import MavlinkWindCovSink
 

@@ -7,8 +7,6 @@ tau, so after T s at a new rate it has moved 1 - exp(-T / tau) of the way.
 
 from __future__ import annotations
 
-import math
-
 import pytest
 
 from onboard.stream_health import HealthConfig, StreamHealth
@@ -61,12 +59,36 @@ def test_requested_rate_is_the_reference_when_given() -> None:
 
 
 def test_a_permanent_rate_change_is_adopted() -> None:
+    """50 Hz for 20 s, then 10 Hz for 4 tau: the established rate becomes 10 Hz, to the
+    window's resolution, and the stream is no longer flagged.
+
+    Source, in closed form from this input: each sample moves the established rate
+    b <- b + a (r - b), a = dt / tau = 0.1 / 30, towards the windowed rate r = n / w.
+    - While b >= 16 Hz the window is w = max(0.5, 8 / b) = 0.5 s; from the 6th 10 Hz sample
+      (t = 20.5 s) on it holds only 10 Hz samples, n = 5: r = 10 Hz, so
+      b_k = 10 + (b_5 - 10) (1 - a)^(k - 5). Checked at k = 100 (t = 30 s) to 1e-12 (the
+      rounding of ~100 multiply-adds; later, t - w rounding below a grid time counts one
+      sample twice now and then: +a * 2 Hz each).
+    - Below 16 Hz the window is w = 8 / b and holds n = ceil(10 w) samples: r = ceil(80 / b) b / 8
+      >= b, and every b in [10, 80 / 7) is a fixed point (n = 8 in w in (0.7, 0.8]): b decreases
+      until it enters that band and stays there, within one sample per window of 10 Hz.
+    """
     tau = CFG.baseline_tau_s
+    a = 0.1 / tau
     h = StreamHealth(CFG)
     feed(h, grid(0.0, 20.0, 50.0))
-    verdicts = feed(h, grid(20.0, 20.0 + 4 * tau, 10.0))
-    assert verdicts[-1][1] is None  # the established rate has followed the new one
-    assert h.baseline_hz == pytest.approx(10.0 + 40.0 * math.exp(-4.0), abs=1.0)
+    verdicts, bases = [], []  # feed(h, 10 Hz samples), with the established rate after each
+    prev = None
+    for t in grid(20.0, 20.0 + 4 * tau, 10.0):
+        verdicts.append(h.problem("attitude", t))
+        h.accepted(t, None if prev is None else t - prev)
+        prev = t
+        bases.append(h.baseline_hz)
+    b5 = bases[5]
+    assert b5 is not None
+    assert bases[100] == pytest.approx(10.0 + (b5 - 10.0) * (1.0 - a) ** 95, rel=1e-12)
+    assert verdicts[-1] is None  # the established rate has followed the new one
+    assert h.baseline_hz is not None and 10.0 <= h.baseline_hz < 80.0 / 7.0
 
 
 def test_duplicates_and_reorders_are_a_link_fault() -> None:

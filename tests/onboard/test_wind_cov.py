@@ -13,7 +13,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -29,7 +28,7 @@ from onboard.config import load_config
 from onboard.errors import ConfigError
 from onboard.gain_file import GainFile
 from onboard.mavlink.encode import Signing, encode_wind_cov, signing_timestamp_from_unix
-from onboard.sinks import EstimateRow
+from onboard.rows import EstimateRow
 from onboard.sinks.mavlink_sink import MavlinkWindCovSink, load_signing_key, wind_cov_arguments
 from tests.onboard import test_pipeline as tp
 from tests.onboard.test_pipeline import make_flight
@@ -123,10 +122,15 @@ def test_signing_key_in_config_file_is_relative_to_it(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ pymavlink on loopback
 def _mavutil() -> Any:
-    os.environ["MAVLINK20"] = "1"  # mavutil reads it when the dialect is set
     from pymavlink import mavutil
 
-    mavutil.set_dialect("common")
+    # mavutil reads MAVLINK20 only in set_dialect, to pick the v20 (not v10) dialect package;
+    # the connections made afterwards frame with that module. So the variable is set for that
+    # call alone, and monkeypatch removes it again at once (no leak into other tests).
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MAVLINK20", "1")
+        mavutil.set_dialect("common")
+    assert mavutil.mavlink.WIRE_PROTOCOL_VERSION == "2.0"
     return mavutil
 
 

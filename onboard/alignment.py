@@ -1,0 +1,137 @@
+"""Stream alignment: the newest sample of each stream, on a clock that only goes forward.
+
+Each stream (attitude, position, actuators, body rates) keeps its newest sample; its time
+(autopilot ``time_boot_us``) must strictly increase: duplicates and reordered samples are
+counted and dropped (and noted on the stream's health); a backwards jump of more than
+``reboot_jump_s`` is an autopilot reboot (:meth:`StreamAlignment.reboot`): every stream is
+reset and the run clock continues across the outage (receive clock), keeping the steps on the
+old run-time grid (:meth:`StreamAlignment.resume`). The run clock: run time = boot time +
+offset - the first sample's boot time (rows are timed from the first sample). Also kept here:
+which actuator stream is used, and VFR_HUD's airspeed with the boot time it stands for.
+
+What the estimator does with a reboot's outage (invalid rows, wind states carried or not) and
+with a gap (skipped steps) is its own (onboard.estimator); which samples make a step invalid
+is the gate's (onboard.gating).
+"""
+
+from __future__ import annotations
+
+import math
+
+from onboard.records import ActuatorOutputs, VfrHud
+from onboard.stream_health import HealthConfig, StreamHealth
+
+#: The streams the filter steps on (each has a StreamHealth), and the body-rate stream.
+STEP_STREAMS = ("attitude", "position", "actuators")
+STREAMS = (*STEP_STREAMS, "rates")
+
+
+class Stream:
+    """One stream's newest sample (a record), its time (s since boot) and measured period."""
+
+    __slots__ = ("dt_ema", "last_t", "sample")
+
+    def __init__(self) -> None:
+        self.last_t: float | None = None
+        self.sample: object | None = None
+        self.dt_ema: float | None = None  # measured period (EMA of sample intervals)
+
+
+class StreamAlignment:
+    """The streams' newest samples, their health's sample record, the run clock across reboots,
+    the actuator stream in use and the airspeed (see the module docstring)."""
+
+    def __init__(self, health: HealthConfig, expected_rate_hz: dict[str, float], period_s: float) -> None:
+        self.period_s = period_s
+        self.streams = {k: Stream() for k in STREAMS}
+        self.health = {k: StreamHealth(health, expected_rate_hz.get(k)) for k in STEP_STREAMS}
+        self.t_origin_s: float | None = None  # first sample: rows are timed from here
+        self.offset_s = 0.0  # run time = boot time + offset (changes at each reboot)
+        self.resume_run_s: float | None = None  # set by reboot until the first sample after it
+        # (run time of the last step taken, offset then, outage (s) or None): see reboot
+        self.outage: tuple[float, float, float | None] | None = None
+        self.last_recv_s: float | None = None  # receive time of the newest stream sample
+        self.act_key: tuple[str, int] | None = None
+        self.airspeed: float | None = None
+        self.airspeed_boot_s: float | None = None  # boot time of the newest sample at its arrival
+
+    def take(self, key: str, stream: Stream, rec: object, t: float, recv_s: float | None) -> None:
+        """A new sample of ``stream`` (time ``t`` after its newest): its period EMA, its health,
+        then it is the newest."""
+        last = stream.last_t
+        if last is not None:
+            dt = t - last
+            stream.dt_ema = dt if stream.dt_ema is None else 0.95 * stream.dt_ema + 0.05 * dt
+        health = self.health.get(key)
+        if health is not None:
+            health.accepted(t, None if last is None else t - last)
+        stream.last_t = t
+        stream.sample = rec
+        self.last_recv_s = recv_s
+
+    def drop(self, key: str, stream: Stream, t: float) -> tuple[int, int]:
+        """A sample of ``stream`` at or before its newest (not a reboot): noted on its health;
+        returns (duplicates, reordered) to count: (1, 0) or (0, 1)."""
+        assert stream.last_t is not None
+        health = self.health.get(key)
+        if health is not None:
+            health.dropped_at(stream.last_t)
+        return (1, 0) if t == stream.last_t else (0, 1)
+
+    def note_vfr_hud(self, rec: VfrHud) -> None:
+        """VFR_HUD has no time field: it is as new as the newest timed sample seen with it."""
+        self.airspeed = rec.airspeed_mps if math.isfinite(rec.airspeed_mps) else None
+        self.airspeed_boot_s = (
+            self.streams["attitude"].last_t if rec.time_boot_us is None else rec.time_boot_us * 1e-6
+        )
+
+    def accept_actuators(self, rec: ActuatorOutputs) -> bool:
+        """Use one actuator stream: the first (source, port) that drives any output.
+
+        A log may carry several (PX4 actuator_outputs instances, servos and motors topics;
+        MAVLink SERVO_OUTPUT_RAW ports 0 and 1); mixing them would step on unrelated data.
+        """
+        key = (rec.source, rec.port)
+        if self.act_key is None:
+            if not any(math.isfinite(v) and v != 0.0 for v in rec.outputs):
+                return False
+            self.act_key = key
+        return key == self.act_key
+
+    def run_time(self, t: float) -> float:
+        """The run time (row time) of boot time ``t``."""
+        return t + self.offset_s - (self.t_origin_s or 0.0)
+
+    def reboot(self, recv_s: float | None, next_k: int | None) -> float | None:
+        """The autopilot's clock went back: it rebooted. Returns the outage (s, receive clock)
+        when known (live links, tlogs), else None (then one period). Notes where the run clock
+        resumes (:meth:`resume`) and, when a step was taken (``next_k``: the next step's index),
+        the outage for the estimator's outage rows; every stream and its health restart."""
+        last = max((s.last_t for s in self.streams.values() if s.last_t is not None), default=0.0)
+        outage = None
+        if recv_s is not None and self.last_recv_s is not None and recv_s >= self.last_recv_s:
+            outage = recv_s - self.last_recv_s
+        self.resume_run_s = last + self.offset_s + max(self.period_s, outage or 0.0)
+        self.outage = None
+        if next_k is not None:  # (run time of the last step taken, old offset, outage)
+            self.outage = ((next_k - 1) * self.period_s + self.offset_s, self.offset_s, outage)
+        for s in self.streams.values():
+            s.last_t, s.sample = None, None
+        for h in self.health.values():
+            h.restart()
+        return outage
+
+    def resume(self, t: float) -> float:
+        """The first sample after a reboot (boot time ``t``): the new offset keeps run time
+        monotonic and the steps on the old run-time grid (offset mod period kept). Returns the
+        clock shift, old offset - new (what times noted on the run clock move by)."""
+        assert self.resume_run_s is not None
+        old_offset = self.offset_s
+        period = self.period_s
+        self.offset_s = old_offset + period * round((self.resume_run_s - t - old_offset) / period)
+        self.resume_run_s = None
+        return old_offset - self.offset_s
+
+    def stream_rates(self) -> dict[str, dict[str, float | None]]:
+        """Expected (requested) and established rate of each stream the filter steps on (Hz)."""
+        return {k: h.as_dict() for k, h in self.health.items()}
