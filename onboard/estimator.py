@@ -28,17 +28,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import TypeVar
 
 import numpy as np
-from numpy.typing import NDArray
 
 from onboard.alignment import StreamAlignment
+from onboard.estimator_types import Counters, EstimatorConfig, FilterStepInput, Measured
 from onboard.fastpath.columns import ColumnBatch
 from onboard.fastpath.feed import ColumnView, Deferred, feed_columns
 from onboard.filter import WindFilter
-from onboard.frames import EnvelopeConfig, Segment, start_segment
+from onboard.frames import Segment, start_segment
 from onboard.gain_file import GainFile
 from onboard.gating import ValidityGate
 from onboard.measurement import MeasurementBuilder
@@ -54,7 +54,8 @@ from onboard.records import (
     VfrHud,
 )
 from onboard.rows import EstimateRow, invalid_step_row, step_row
-from onboard.stream_health import HealthConfig
+
+__all__ = ["Counters", "Estimator", "EstimatorConfig", "FilterStepInput"]
 
 #: Stream of each stream record type (what _stream_of says of an instance of exactly that type).
 _STREAM_OF_TYPE: dict[type, str] = {
@@ -62,71 +63,6 @@ _STREAM_OF_TYPE: dict[type, str] = {
 }  # fmt: skip
 _JUMP_STREAMS = frozenset({"attitude", "position"})  # the streams ValidityGate.check_jump checks
 _R = TypeVar("_R")
-#: What _measure gives a step that may feed the filter: du, dy and the position X (m, NED).
-Measured = tuple[list[float], list[float], float, float, float]
-
-
-@dataclass(frozen=True)
-class EstimatorConfig:
-    stale_periods: float = 4.0  # a stream is stale after this many of its nominal periods
-    nominal_period_s: dict[str, float] = field(
-        default_factory=lambda: {"attitude": 0.01, "position": 1 / 30, "actuators": 0.1}
-    )
-    min_stale_s: float = 0.1  # never call a stream stale sooner than this
-    max_stale_s: float = 1.5  # a slow stream (low telemetry rate) is never trusted longer
-    reboot_jump_s: float = 1.0
-    max_gap_s: float = 5.0
-    input_trim_tau_s: float | None = 30.0  # None: perturb about the model's trim (MeasurementBuilder.build)
-    adapt_pitch_trim: bool = True
-    # Remove from Delta X_T the second-order track-frame motion of a heading off psi_s
-    # (frames.heading_residual_rates), integrated over the segment (trapezoid rule).
-    heading_residual: bool = True
-    gate_tau_s: float = 1.0  # time constant of the low-passed bank / yaw rate used for gating
-    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
-    position_jump_m: float = 5.0  # EKF reset: position off its dead-reckoned value by more
-    yaw_jump_rad: float = math.radians(3.0)  # EKF reset: yaw step not explained by the rates
-    jump_check_max_dt_s: float = 0.5  # only between samples closer than this
-    airspeed_stale_s: float = 1.0  # with an airspeed gain: VFR_HUD (PX4: 4-10 Hz) older is stale
-    # Autopilot reboot: wind states are carried across an outage (receive clock) up to this
-    # long (the air mass does not change in seconds); longer or unknown: the filter restarts.
-    carry_wind_max_s: float = 30.0
-    # Delivered rate and link faults per stream (onboard.stream_health); expected rates per
-    # stream ("attitude", "position", "actuators"): on a live link the rates requested.
-    health: HealthConfig = field(default_factory=HealthConfig)
-    expected_rate_hz: dict[str, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class FilterStepInput:
-    """What one filter step is fed (the estimator's public observer, `Estimator(observer=...)`):
-    the perturbations du (4) and dy (n_y) in the segment's track frame, the segment's index
-    (counters.segments at the step), its rotation R_ned_from_track and heading psi_s (rad), and
-    the autopilot time of the step."""
-
-    segment: int
-    time_usec: int
-    du: tuple[float, ...]
-    dy: tuple[float, ...]
-    R_ned_from_track: NDArray[np.float64]
-    psi_s_rad: float
-
-
-@dataclass
-class Counters:
-    records: int = 0
-    duplicates: int = 0
-    reordered: int = 0
-    reboots: int = 0
-    steps: int = 0
-    valid_steps: int = 0
-    skipped_steps: int = 0
-    segments: int = 0
-    bad_values: int = 0
-    ekf_resets: int = 0
-    invalid_reasons: dict[str, int] = field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, object]:
-        return dict(self.__dict__)
 
 
 class Estimator:

@@ -22,15 +22,12 @@ Every invalid step is counted by the head of its reason (``counters.invalid_reas
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from onboard.alignment import StreamAlignment
+from onboard.estimator_types import Counters, EstimatorConfig
 from onboard.frames import Segment, wrap_pi
 from onboard.records import Attitude, AttitudeQuaternion, Heartbeat, PositionNed, VehicleStatus
 from onboard.stream_health import first_problem
-
-if TYPE_CHECKING:
-    from onboard.estimator import Counters, EstimatorConfig
 
 #: MAV_TYPEs whose airframe has fixed wings (fixed wing, VTOL variants).
 _FIXED_WING_TYPES = {1, 19, 20, 21, 22, 23, 24, 25}

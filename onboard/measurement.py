@@ -13,14 +13,11 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
+from onboard.estimator_types import EstimatorConfig
 from onboard.frames import Segment, heading_residual_rates, measurement_perturbation
 from onboard.gain_file import GainFile
 from onboard.records import ActuatorOutputs, Attitude, BodyRates
-
-if TYPE_CHECKING:
-    from onboard.estimator import EstimatorConfig
 
 Inputs = tuple[float, float, float, float]
 

@@ -19,9 +19,11 @@ Rules (see ARCHITECTURE.md); each has its own test, whose failure lists every of
 
 What counts as an import: every ``import`` / ``from ... import`` statement anywhere in the
 module (at the top, inside functions, under ``try`` or ``if``), relative ones resolved, and
-``importlib.import_module("...")`` / ``__import__("...")`` with a literal name. For the
-cycle rule only, imports under ``if TYPE_CHECKING:`` are left out (they never run), and so
-is the implicit import of a package's ``__init__`` when one of its submodules is imported:
+``importlib.import_module("...")`` / ``__import__("...")`` with a literal name. Imports under
+``if TYPE_CHECKING:`` count for the cycle rule too: they never run, but two modules that name
+each other's types know each other both ways, which is what the rule is about (break such a
+cycle with a Protocol or a types module below both). Left out is the implicit import of a
+package's ``__init__`` when one of its submodules is imported:
 a package ``__init__`` re-exporting its submodules is not a cycle; ``from pkg import name``
 of a name defined by (not a submodule of) ``pkg`` is an edge to ``pkg/__init__``.
 """
@@ -192,13 +194,13 @@ def test_sitl_imports_nothing_of_study() -> None:
 
 
 def _edges() -> dict[str, set[str]]:
-    """Module -> the modules of its own package it imports at run time."""
+    """Module -> the modules of its own package it imports (at run time or for type checking)."""
     known = modules()
     graph: dict[str, set[str]] = {name: set() for name in known}
     for name, mod in known.items():
         for imp in imports(name):
             target = imp.module
-            if imp.type_checking or target == name or target not in known:
+            if target == name or target not in known:
                 continue
             if known[target].package == mod.package:
                 graph[name].add(target)
@@ -250,7 +252,7 @@ def test_no_import_cycle_within_a_package() -> None:
             f"{a} -> {b} ({modules()[a].rel}:{imp.line})"
             for a in comp
             for imp in imports(a)
-            if (b := imp.module) in members and b != a and not imp.type_checking
+            if (b := imp.module) in members and b != a
         })  # fmt: skip
         described.append(" <-> ".join(comp) + ": " + "; ".join(links))
     assert not cycles, "import cycles between modules of one package:" + _listing(described)

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from onboard.alignment import Stream
+from onboard.alignment import Stream, StreamAlignment
+from onboard.estimator_types import Counters, EstimatorConfig, Measured
 from onboard.fastpath.columns import (
     K_ACTUATORS,
     K_ATTITUDE,
@@ -36,12 +37,33 @@ from onboard.fastpath.columns import (
 )
 from onboard.fastpath.rows import step_rows
 from onboard.filter import WindFilter
-from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, VfrHud
+from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, VfrHud
 from onboard.rows import EstimateRow
 from onboard.stream_health import StreamHealth
 
-if TYPE_CHECKING:
-    from onboard.estimator import Estimator
+_R = TypeVar("_R")
+
+
+class Estimator(Protocol):
+    """What the columnar feed reads and sets of an onboard.estimator.Estimator (a Protocol, so
+    that this optimisation imports nothing of the estimator that calls it: no import cycle).
+    The underscored members are the estimator's stepping state, shared with this module only."""
+
+    align: StreamAlignment
+    cfg: EstimatorConfig
+    counters: Counters
+    filter: WindFilter
+    period_s: float
+    _parametric: bool
+    _next_k: int | None
+    _deferred: Deferred | None
+    _colview: ColumnView | None
+
+    def feed(self, item: Received) -> list[EstimateRow]: ...
+
+    def _flush_to(self, t: float, step: Callable[[float], _R]) -> list[_R]: ...
+
+    def _measure(self, t: float) -> EstimateRow | Measured: ...
 
 #: feed_columns runs its deferred filter steps (and hands their rows over) this often at most
 _DEFER_STEPS = 500
