@@ -10,8 +10,8 @@ Without --logs it takes the five real logs of ../shared/data/real and every *.tl
 (put the 600 s and 120 s sitl tlogs and a demo flight's tlog there first; `sitl fly` makes them).
 
 `compare` replays the same logs with the code as it is now and prints, per log, whether the CSV,
-JSON lines and summary (less its wall time and output paths) are byte-identical, else the largest numeric difference of the CSV and
-JSON-lines fields and the first differing line. Exit 0 when every log is byte-identical or within
+JSON lines and summary (less its wall time and output paths) are byte-identical, else the
+largest numeric difference of the CSV and JSON-lines fields. Exit 0 when every log is byte-identical or within
 --tol (default 1e-12) with the same non-numeric fields, 1 otherwise.
 """
 
@@ -146,7 +146,8 @@ def main() -> int:
     ap.add_argument("dir", type=Path)
     ap.add_argument("--logs", nargs="*", type=Path, help="logs to replay (default: see the docstring)")
     ap.add_argument("--tol", type=float, default=1e-12, help="largest numeric difference accepted")
-    ap.add_argument("--tag", default="now", help="compare: name the fresh outputs DIR/runN.now-TAG (several checkers at once)")
+    ap.add_argument("--tag", default="now",
+                    help="compare: name the fresh outputs DIR/runN.now-TAG (several checkers at once)")
     a = ap.parse_args()
     a.dir.mkdir(parents=True, exist_ok=True)
     if a.mode == "save":

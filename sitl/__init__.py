@@ -5,6 +5,9 @@ In-process API:
     summary = fly(FlightConfig(scenario="passes", seed=1, duration_s=300,
                                tlog_path="p.tlog", truth_path="p.csv"))
     stream_udp(FlightConfig(duration_s=600), ("127.0.0.1", 14540), stop=threading.Event())
+
+Imports offline_synth (the shared model) and nothing of study; see ARCHITECTURE.md,
+"Simulation".
 """
 
 from sitl.scenario import SCENARIOS, FlightConfig, FlightSummary, fly, stream_udp

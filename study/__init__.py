@@ -36,4 +36,7 @@ north-south segment (heading within 10 deg of 0 or 180, as in the paper and sitl
 these are the variances of w_N, w_E, w_D up to sin^2 of the heading offset (a sign flip does not
 change a variance; 10 deg mixes 3 % of one into the other), and the tables say w_N, w_E, w_D;
 otherwise they say w_x, w_y, w_z.
+
+The top package: it drives sitl, offline_synth and onboard, and none of them imports it
+(ARCHITECTURE.md, "The study").
 """
