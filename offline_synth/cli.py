@@ -122,6 +122,9 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     )  # fmt: skip
     p.add_argument("--airframe", metavar="FILE", help="airframe TOML (default: built-in MTD)")
     p.add_argument("--out", required=True, metavar="FILE", help="gain file to write (.npz)")
+    p.add_argument("--sign-key", metavar="FILE",
+                   help="sign the gain (HMAC-SHA-256 over its checksum) with this key file: 32 raw "
+                        "bytes or 64 hex digits; the runtime's --gain-key then accepts only such gains")
     p.set_defaults(handler=_cmd_synth)
 
 
@@ -138,8 +141,12 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     from offline_synth.synth import SynthConfig, synthesize_gain
     from offline_synth.uncertainty import all_uncertain_params, parse_entries, parse_params
     from onboard.errors import OnboardError
-    from onboard.gain_file import write_gain_file
+    from onboard.gain_file import load_gain_key, write_gain_file
 
+    try:
+        sign_key = load_gain_key(args.sign_key) if args.sign_key is not None else None
+    except OnboardError as exc:
+        raise ConfigError(str(exc)) from None
     af = load_airframe(args.airframe)
     lin = linearize(af)
     aug = AugmentConfig()
@@ -176,7 +183,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         raise ConfigError(f"cannot write {args.out}: {out_dir} is not a writable directory")
     outcome = synthesize_gain(af, cfg, lin)
     try:
-        write_gain_file(args.out, outcome.gain)
+        write_gain_file(args.out, outcome.gain, sign_key=sign_key)
     except OnboardError as exc:
         raise ConfigError(str(exc)) from None
     r = outcome.result

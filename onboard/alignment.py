@@ -9,6 +9,15 @@ old run-time grid (:meth:`StreamAlignment.resume`). The run clock: run time = bo
 offset - the first sample's boot time (rows are timed from the first sample). Also kept here:
 which actuator stream is used, and VFR_HUD's airspeed with the boot time it stands for.
 
+One clock (issue #17 item 2): a sample off its stream's clock (back by more than
+``reboot_jump_s``, or ahead by more than ``max_gap_s``) is not believed alone
+(:meth:`StreamAlignment.off_clock`): it is held as a suspect and dropped (the estimator counts
+it in ``bad_values``); a second sample off the clock the same way and near it (within
+``max_gap_s``: another stream, or the same stream going on from it) confirms it: a reboot
+(back) or a link gap (ahead: later samples near the new time are taken at once). A sample of
+the suspect's stream on its old clock refutes it. So a single ATTITUDE a day ahead or 10 s
+back moves nothing, and a real reboot (all streams back together) costs one sample.
+
 What the estimator does with a reboot's outage (invalid rows, wind states carried or not) and
 with a gap (skipped steps) is its own (onboard.estimator); which samples make a step invalid
 is the gate's (onboard.gating).
@@ -54,6 +63,9 @@ class StreamAlignment:
         self.act_key: tuple[str, int] | None = None
         self.airspeed: float | None = None
         self.airspeed_boot_s: float | None = None  # boot time of the newest sample at its arrival
+        # off_clock: (stream, time, back) of a sample off its stream's clock, held (dropped)
+        self.clock_suspect: tuple[str, float, bool] | None = None
+        self._jumped_to: float | None = None  # the time of the latest confirmed jump ahead
 
     def take(self, key: str, stream: Stream, rec: object, t: float, recv_s: float | None) -> None:
         """A new sample of ``stream`` (time ``t`` after its newest): its period EMA, its health,
@@ -77,6 +89,20 @@ class StreamAlignment:
         if health is not None:
             health.dropped_at(stream.last_t)
         return (1, 0) if t == stream.last_t else (0, 1)
+
+    def off_clock(self, key: str, t: float, back: bool, window_s: float) -> bool:
+        """A sample of stream ``key`` at ``t``, off its stream's clock (``back``: behind by more
+        than reboot_jump_s, else ahead by more than max_gap_s). True: confirmed (a reboot or a
+        gap: take it); False: held as the suspect, to be dropped (see the module docstring)."""
+        if not back and self._jumped_to is not None and abs(t - self._jumped_to) <= window_s:
+            return True  # (near a confirmed jump ahead: the other streams following it)
+        s = self.clock_suspect
+        if s is not None and s[2] == back and abs(t - s[1]) <= window_s and (s[0] != key or t > s[1]):
+            self.clock_suspect = None
+            self._jumped_to = None if back else t
+            return True
+        self.clock_suspect = (key, t, back)
+        return False
 
     def note_vfr_hud(self, rec: VfrHud) -> None:
         """VFR_HUD has no time field: it is as new as the newest timed sample seen with it."""

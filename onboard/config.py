@@ -8,6 +8,11 @@ holding ``gain = "mtd_gpc_va.npz"``); relative paths on the command line relativ
 working directory. Layout (see ``deploy/onboard.example.toml``)::
 
     gain = "/etc/windgpc/mtd_gpc_va.npz"  # default: the shipped MTD gPC gain (with airspeed)
+    gain_key = ""                         # refuse gains not signed with this key (synth --sign-key):
+                                          # a key file (32 bytes / 64 hex digits) or 64 hex digits
+    gain_max_mb = 512.0                   # cap on the gain file's uncompressed size (MB)
+    fallback_gain = ""                    # no-airspeed gain beside an airspeed gain; default: the
+                                          # gain's companion (X_va.npz -> X.npz); "none": no fallback
     duration_s = 0                        # run: stop after this many seconds (0 = run until stopped)
     summary_json = ""                     # write the end-of-run summary as JSON here
     status_interval_s = 0                 # run: print rates/rows to stderr every N s (0 = never)
@@ -17,6 +22,13 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     via = "pymavlink"                     # or "mavsdk"
     sysid = 1                             # our own MAVLink ids (HEARTBEAT, requests)
     compid = 191
+    outage_after_s = 2.0                  # no data this long (wall clock): one invalid row per
+                                          # step ("link: no data for 2.0 s"); 0 = never
+
+    [input]         # which input is trusted (issue #17)
+    target_sysid = 0                      # the vehicle's MAVLink sysid (0: the first fixed-wing autopilot)
+    target_compid = 0                     # its compid (0: that system's first autopilot)
+    require_signing_key = ""              # read only frames signed with this key (64 hex digits / key file)
 
     [streams]       # run only: SET_MESSAGE_INTERVAL requests (0 = do not request)
     attitude_hz = 50.0
@@ -41,7 +53,8 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     intake_batches = 256                  # I/O -> estimator (batches = datagrams / reads)
     sink_rows = 1024                      # estimator -> each network/rerun sink
 
-    [estimator]     # each key optional; absent = the estimator's default (shown)
+    [estimator]     # each key optional; absent = the estimator's default (shown); ranges:
+                    # ESTIMATOR_RANGES below (outside: one line naming key, value, range; exit 2)
     stale_periods = 4.0
     min_stale_s = 0.1
     reboot_jump_s = 1.0
@@ -53,12 +66,18 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     min_speed_fraction = 0.6
     settle_s = 0.5
     min_rate_fraction = 0.5               # a stream below this fraction of its requested (live) or
-                                          # established (logs) rate makes the step invalid
+                                          # established (logs) rate makes the step invalid; (0, 0.9];
+                                          # it clears at (1 + f) / 2 (0.75 for 0.5)
     max_link_fault_fraction = 0.1         # more duplicated/reordered samples than this: invalid
                                           # (1 = accept a deliberately redundant, duplicating link)
     rate_window_s = 0.5                   # shortest window of both checks (onboard/stream_health.py)
     heading_residual = true               # take the second-order motion of a heading off the
                                           # segment's out of the position perturbation (README)
+    airspeed_stuck_s = 3.0                # with a fallback gain: airspeed within resolution this
+    airspeed_resolution_mps = 0.05        # long while groundspeed / throttle move: stuck
+    airspeed_wind_margin_mps = 6.0        # airspeed vs |v_ground - wind| further: implausible
+    airspeed_recover_s = 5.0              # airspeed good this long: back to the airspeed gain
+    airspeed_blend_s = 2.0                # a switch whose estimates differ > 0.3 m/s blends this long
 """
 
 from __future__ import annotations
@@ -92,6 +111,19 @@ class LinkConfig:
     via: str = "pymavlink"
     sysid: int = 1
     compid: int = 191
+    outage_after_s: float = 2.0  # no data this long (wall clock): invalid "link" rows; 0: never
+
+
+@dataclass(frozen=True)
+class InputConfig:
+    """Which MAVLink input is trusted (issue #17): the vehicle (``target_sysid``/``target_compid``,
+    0 = found: the first fixed-wing autopilot; compid 0 with a sysid: that system's first
+    autopilot) and signing (``require_signing_key``: 64 hex digits or a key file; only frames
+    signed with it are read, live and replay)."""
+
+    target_sysid: int = 0
+    target_compid: int = 0
+    require_signing_key: str | None = None
 
 
 @dataclass(frozen=True)
@@ -149,6 +181,11 @@ class EstimatorSettings:
     max_link_fault_fraction: float | None = None
     rate_window_s: float | None = None
     heading_residual: bool | None = None
+    airspeed_stuck_s: float | None = None
+    airspeed_resolution_mps: float | None = None
+    airspeed_wind_margin_mps: float | None = None
+    airspeed_recover_s: float | None = None
+    airspeed_blend_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -156,18 +193,53 @@ class OnboardConfig:
     """Everything ``replay`` and ``run`` need besides the log path."""
 
     gain: str | None = None
+    gain_key: str | None = None  # refuse a gain without a valid HMAC signature with this key
+    gain_max_mb: float = 512.0  # cap on a gain file's uncompressed size (MB)
+    fallback_gain: str | None = None  # None: the gain's companion by name; "none": no fallback
     duration_s: float | None = None
     summary_json: str | None = None
     status_interval_s: float = 0.0
     link: LinkConfig = field(default_factory=LinkConfig)
+    input: InputConfig = field(default_factory=InputConfig)
     streams: StreamConfig = field(default_factory=StreamConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     queues: QueueConfig = field(default_factory=QueueConfig)
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
 
 
+#: The range (lo, hi] of each numeric [estimator] setting, with its unit (issue #17 item 8): a
+#: value outside is a one-line error naming the key, the value and the range (exit 2). The
+#: bounds are where a setting stops meaning what its name says (a bank limit beyond 90°, a
+#: fraction above 1) or where a window would hold more than its bounded memory; a key not
+#: listed must be > 0.
+ESTIMATOR_RANGES: dict[str, tuple[float, float, str]] = {
+    "stale_periods": (0.0, 100.0, ""),
+    "min_stale_s": (0.0, 60.0, " s"),
+    "reboot_jump_s": (0.0, 3600.0, " s"),
+    "max_gap_s": (0.0, 3600.0, " s"),
+    "max_bank_deg": (0.0, 90.0, " deg"),
+    "max_yaw_rate_dps": (0.0, 360.0, " deg/s"),
+    "max_pitch_dev_deg": (0.0, 90.0, " deg"),
+    "max_heading_dev_deg": (0.0, 180.0, " deg"),
+    "min_speed_fraction": (0.0, 1.0, ""),
+    "settle_s": (0.0, 600.0, " s"),
+    # the slow-stream limit; it clears at (1 + f) / 2 (onboard/stream_health.py): at most 0.9,
+    # so that the hysteresis band (1 - f) / 2 stays >= 5 % of the rate
+    "min_rate_fraction": (0.0, 0.9, ""),
+    "max_link_fault_fraction": (0.0, 1.0, ""),
+    "rate_window_s": (0.0, 60.0, " s"),
+    "airspeed_stuck_s": (0.0, 600.0, " s"),
+    "airspeed_resolution_mps": (0.0, 10.0, " m/s"),
+    "airspeed_wind_margin_mps": (0.0, 100.0, " m/s"),
+    "airspeed_recover_s": (0.0, 600.0, " s"),
+    "airspeed_blend_s": (0.0, 60.0, " s"),
+}
+#: The longest ``duration_s`` (s): a year.
+MAX_DURATION_S = 31_536_000.0
+
 _SECTIONS: dict[str, type[DataclassInstance]] = {
     "link": LinkConfig,
+    "input": InputConfig,
     "streams": StreamConfig,
     "output": OutputConfig,
     "queues": QueueConfig,
@@ -229,7 +301,12 @@ def _resolve_paths(cfg: OnboardConfig, base: Path) -> OnboardConfig:
             return p
         return str(base / p)
 
-    out = replace(cfg, gain=fix(cfg.gain), summary_json=fix(cfg.summary_json))
+    gk = cfg.gain_key
+    if gk is not None and not _looks_hex_key(gk):
+        gk = fix(gk)  # a key file
+    out = replace(cfg, gain=fix(cfg.gain), summary_json=fix(cfg.summary_json), gain_key=gk)
+    if out.fallback_gain not in (None, "", "none"):
+        out = replace(out, fallback_gain=fix(out.fallback_gain))
     o = out.output
     rr = o.rerun
     if rr is not None and rr.endswith(".rrd"):
@@ -237,6 +314,9 @@ def _resolve_paths(cfg: OnboardConfig, base: Path) -> OnboardConfig:
     key = o.wind_cov_signing_key
     if key is not None and not _looks_hex_key(key):
         key = fix(key)  # a key file
+    in_key = out.input.require_signing_key
+    if in_key is not None and not _looks_hex_key(in_key):
+        out = replace(out, input=replace(out.input, require_signing_key=fix(in_key)))  # a key file
     return replace(out, output=replace(o, csv=fix(o.csv), jsonl=fix(o.jsonl), rerun=rr,
                                        wind_cov_signing_key=key))
 
@@ -305,6 +385,10 @@ def validate(cfg: OnboardConfig) -> OnboardConfig:
         v = _get_int(cfg, key)
         if not 1 <= v <= 255:
             raise ConfigError(f"config key '{key}': must be in 1..255, got {v}")
+    for key in ("input.target_sysid", "input.target_compid"):
+        v = _get_int(cfg, key)
+        if not 0 <= v <= 255:
+            raise ConfigError(f"config key '{key}': must be in 0..255 (0: found), got {v}")
     for key in ("link.compid", "output.wind_cov_compid", "output.wind_cov_link_id"):
         v = _get_int(cfg, key)
         if not 0 <= v <= 255:
@@ -320,12 +404,22 @@ def validate(cfg: OnboardConfig) -> OnboardConfig:
             raise ConfigError(f"config key '{key}': must be in 1..1000000, got {v}")
     for f in fields(EstimatorSettings):
         v = getattr(cfg.estimator, f.name)
-        if v is not None and not isinstance(v, bool) and not v > 0:
-            raise ConfigError(f"config key 'estimator.{f.name}': must be > 0, got {v}")
-    if cfg.duration_s is not None and cfg.duration_s < 0:
-        raise ConfigError(f"config key 'duration_s': must be >= 0, got {cfg.duration_s}")
-    if cfg.status_interval_s < 0:
-        raise ConfigError(f"config key 'status_interval_s': must be >= 0, got {cfg.status_interval_s}")
+        if v is None or isinstance(v, bool):
+            continue
+        lo, hi, unit = ESTIMATOR_RANGES.get(f.name, (0.0, math.inf, ""))
+        if not lo < v <= hi:
+            raise ConfigError(f"config key 'estimator.{f.name}': must be in ({lo:g}, {hi:g}]{unit}, got {v}")
+    if cfg.duration_s is not None and not 0 <= cfg.duration_s <= MAX_DURATION_S:
+        raise ConfigError(f"config key 'duration_s': must be in 0..{MAX_DURATION_S:g} s "
+                          f"(0: until stopped), got {cfg.duration_s}")
+    if not 0 < cfg.gain_max_mb <= 65536:
+        raise ConfigError(f"config key 'gain_max_mb': must be in (0, 65536] MB, got {cfg.gain_max_mb}")
+    if not 0 <= cfg.link.outage_after_s <= 3600:
+        raise ConfigError(f"config key 'link.outage_after_s': must be in 0..3600 s (0: never), "
+                          f"got {cfg.link.outage_after_s}")
+    if not 0 <= cfg.status_interval_s <= 86400:
+        raise ConfigError(f"config key 'status_interval_s': must be in 0..86400 s (0: never), "
+                          f"got {cfg.status_interval_s}")
     if cfg.output.csv == "-" and cfg.output.jsonl == "-":
         raise ConfigError("config keys 'output.csv' and 'output.jsonl' cannot both be '-' (stdout)")
     rr = cfg.output.rerun

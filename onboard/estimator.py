@@ -20,6 +20,14 @@ instead of writing thousands of invalid rows. After an invalid step, straight fl
 move), rotated into the new track frame. Frames and validity: see `onboard.frames`. Each valid
 step: x+ = Phi x + Gamma_u du + Gamma_y dy (Eq. (42)).
 
+Degraded airspeed (issue #17 item 10): with an airspeed gain (V_a the 10th measurement) and its
+no-airspeed companion (`fallback`), both filters run (onboard.filter.FilterPair; the
+no-airspeed one on dy[0:9] at every valid step, the airspeed one while its airspeed is good);
+onboard.gating.AirspeedCheck says "ok", "none", "stale", "stuck" or "implausible" at each step,
+and the rows come from the airspeed filter while it is ok (and again once it has been ok for
+`airspeed_recover_s`), from the no-airspeed one otherwise, blended over `airspeed_blend_s` when
+the two differ by more than 0.3 m/s at the switch (see _airspeed).
+
 `feed` is the definition of what the estimator does; `feed_columns` (onboard.fastpath.feed) is
 an optimisation of it for a tlog replay's clean stretches (the same rows and state).
 """
@@ -34,19 +42,20 @@ from typing import TypeVar
 import numpy as np
 
 from onboard.alignment import StreamAlignment
-from onboard.estimator_types import Counters, EstimatorConfig, FilterStepInput, Measured
+from onboard.estimator_types import Counters, EstimatorConfig, FilterStepInput, Measured, mark_airspeed
 from onboard.fastpath.columns import ColumnBatch
 from onboard.fastpath.feed import ColumnView, Deferred, feed_columns
-from onboard.filter import WindFilter
+from onboard.filter import FilterPair, WindFilter
 from onboard.frames import Segment, start_segment
 from onboard.gain_file import GainFile
-from onboard.gating import ValidityGate
+from onboard.gating import AirspeedCheck, ValidityGate
 from onboard.measurement import MeasurementBuilder
 from onboard.records import (
     ActuatorOutputs,
     Attitude,
     AttitudeQuaternion,
     BodyRates,
+    GlobalPosition,
     Heartbeat,
     PositionNed,
     Received,
@@ -70,10 +79,12 @@ class Estimator:
 
     def __init__(
         self, gain: GainFile, cfg: EstimatorConfig | None = None,
-        observer: Callable[[FilterStepInput], None] | None = None,
+        observer: Callable[[FilterStepInput], None] | None = None, fallback: GainFile | None = None,
     ) -> None:
         """`observer`, if given, is called with the FilterStepInput of every filter step, in
-        order, before the step (the study records (du, dy) per segment with it)."""
+        order, before the step (the study records (du, dy) per segment with it). `fallback`:
+        the no-airspeed companion of an airspeed gain (fallback_problem: ValueError if it is
+        not one), run beside it (see _airspeed)."""
         self.gain = gain
         self._observer = observer
         self.cfg = cfg = cfg or EstimatorConfig()
@@ -88,10 +99,34 @@ class Estimator:
         self._att, self._pos, self._act = streams["attitude"], streams["position"], streams["actuators"]
         self._rates_stream = streams["rates"]
         self._next_k: int | None = None  # index of the next step to take (None: none taken yet)
+        # AMSL altitude of the local frame's z = 0 (m): GLOBAL_POSITION_INT.alt + the newest
+        # LOCAL_POSITION_NED z; a valid row's alt_msl_m is this - z (WIND_COV.wind_alt). Only a
+        # live link builds GLOBAL_POSITION_INT records (a replay counts them only: no cost there).
+        self.amsl_of_z0_m: float | None = None
         self._segment: Segment | None = None
         # feed_columns (onboard.fastpath.feed): the valid steps deferred, and the batch's columns
         self._deferred: Deferred | None = None
         self._colview: ColumnView | None = None
+        # The no-airspeed fallback (issue #17 item 10): FilterPair, AirspeedCheck (onboard.gating)
+        self._pair: FilterPair | None = None
+        self._air: AirspeedCheck | None = None
+        self.fallback_gain = fallback if meas.use_airspeed else None
+        if fallback is not None and meas.use_airspeed:
+            why = fallback_problem(gain, fallback)
+            if why is not None:
+                raise ValueError(why)
+            blend = max(1, round(cfg.airspeed_blend_s / self.period_s))
+            self._pair = FilterPair(self.filter, WindFilter(fallback), blend)
+            self._air = AirspeedCheck(cfg, meas.v_trim)
+        self._va_step = True  # this step steps the airspeed filter
+        self._want = 0  # the filter this step's row should come from (0 airspeed, 1 none)
+        self._air_status = "ok"
+        self._va_behind = False  # the airspeed filter missed steps: re-seed it when it is back
+        self._ok_since: float | None = None  # boot time since the airspeed is good
+        self._recover_s = cfg.airspeed_recover_s
+        self._wind_every = max(1, round(AirspeedCheck.WIND_CHECK_EVERY_S * gain.meta.rate_hz))
+        self.airspeed_steps: dict[str, int] = {}  # valid steps by airspeed status
+        self._na_start = 0  # counters.valid_steps when the no-airspeed filter (re)started
 
     @property
     def t_origin_s(self) -> float | None:
@@ -117,6 +152,11 @@ class Estimator:
             if isinstance(rec, AttitudeQuaternion):
                 self.gate.check_quat_reset(rec)
                 return []
+            if isinstance(rec, GlobalPosition):
+                pos = self._pos.sample
+                if isinstance(pos, PositionNed) and math.isfinite(off := rec.alt_msl_m + pos.z_m):
+                    self.amsl_of_z0_m = off
+                return []
             key = self._stream_of(rec)
             if key is None:
                 return []
@@ -132,6 +172,9 @@ class Estimator:
         last_t = stream.last_t
         if last_t is not None and t <= last_t:
             if last_t - t > self.cfg.reboot_jump_s:
+                if not al.off_clock(key, t, True, self.cfg.max_gap_s):  # one clock: a lone sample
+                    self.counters.bad_values += 1                       # is dropped (alignment)
+                    return []
                 self._reboot(item.recv_time_s)
                 last_t = None
             else:
@@ -139,6 +182,12 @@ class Estimator:
                 self.counters.duplicates += dup
                 self.counters.reordered += reord
                 return []
+        elif last_t is not None and t - last_t > self.cfg.max_gap_s and not al.off_clock(
+                key, t, False, self.cfg.max_gap_s):  # fmt: skip
+            self.counters.bad_values += 1
+            return []
+        elif al.clock_suspect is not None and al.clock_suspect[0] == key:
+            al.clock_suspect = None  # its stream goes on on its clock: the suspect was a bad value
         if al.t_origin_s is None:
             al.t_origin_s = t
         if al.resume_run_s is not None:  # first sample after a reboot: keep run time monotonic
@@ -185,7 +234,11 @@ class Estimator:
 
     def summary(self) -> dict[str, object]:
         """Counters, plus the autopilot time (s since boot) of the first sample: row time 0."""
-        return {**self.counters.as_dict(), "first_sample_boot_s": self.align.t_origin_s}
+        out = {**self.counters.as_dict(), "first_sample_boot_s": self.align.t_origin_s}
+        pair = self._pair
+        if pair is not None:
+            out["airspeed"] = {**pair.summary(self.period_s), "status_steps": dict(self.airspeed_steps)}
+        return out
 
     # ------------------------------------------------------------------ reboots
     def _reboot(self, recv_s: float | None = None) -> None:
@@ -198,6 +251,9 @@ class Estimator:
         outage = self.align.reboot(recv_s, self._next_k)
         if outage is None or outage > self.cfg.carry_wind_max_s:
             self.filter.reset()
+            if self._pair is not None:
+                self._pair.na.reset()
+                self._na_start = self.counters.valid_steps
             self._segment = None
         # else: keep the state and the old segment; _new_segment carries the wind states (rotated)
         self.gate.restart()
@@ -223,6 +279,18 @@ class Estimator:
             row = self._invalid(t_old + old_offset - al.offset_s, f"autopilot reboot: {what}")
             rows.append(replace(row, time_usec=round(t_old * 1e6)))
         return rows
+
+    def outage_step(self, reason: str) -> EstimateRow | None:
+        """A live link silent on the wall clock (the pipeline's watchdog, issue #17 item 11): the
+        next step as an invalid row with ``reason``, on the run clock (boot time: the step grid
+        continued); None before the first step. The step is taken: data that returns later does
+        not write it again (its steps start after it)."""
+        if self._next_k is None:
+            return None
+        t = self._next_k * self.period_s
+        self._next_k += 1
+        self.counters.steps += 1
+        return self._invalid(t, reason)
 
     # ------------------------------------------------------------------ stepping
     def _flush_to(self, t: float, step: Callable[[float], _R]) -> list[_R]:
@@ -251,12 +319,22 @@ class Estimator:
         if isinstance(m, EstimateRow):
             return m
         du, dy, x_m, y_m, z_m = m
+        pair = self._pair
+        if pair is not None:  # both filters (FilterPair): the row from the one _airspeed chose
+            wind, cov, src = pair.step_ned(du, dy, self._va_step, self._want)
+            row = step_row(self.align.run_time(t), wind, cov, self._parametric,
+                           np.array([x_m, y_m, z_m]), round(t * 1e6),
+                           None if self.amsl_of_z0_m is None else self.amsl_of_z0_m - z_m)  # fmt: skip
+            if src or self._air_status != "ok":
+                mark_airspeed(row, self._air_status, src)
+            return row
         # w_NED = R_z(psi_s) w_T and R Sigma R^T, the rotation folded into the filter's output rows
         wind, cov = self.filter.step_ned(du, dy)
         # wind, cov and X are this step's own: handed over, not copied (cov.diagonal(), what
         # np.diag(cov) returns, is a read-only view of cov).
         return step_row(
-            self.align.run_time(t), wind, cov, self._parametric, np.array([x_m, y_m, z_m]), round(t * 1e6)
+            self.align.run_time(t), wind, cov, self._parametric, np.array([x_m, y_m, z_m]), round(t * 1e6),
+            None if self.amsl_of_z0_m is None else self.amsl_of_z0_m - z_m,
         )
 
     def _measure(self, t: float) -> EstimateRow | Measured:
@@ -283,7 +361,7 @@ class Estimator:
         if pqr is None:
             return self._invalid(t, "no body rates")
         airspeed = al.airspeed
-        if meas.use_airspeed:
+        if meas.use_airspeed and self._pair is None:
             why = gate.airspeed_problem(t, airspeed, al.airspeed_boot_s)
             if why is not None:
                 return self._invalid(t, why)
@@ -305,7 +383,12 @@ class Estimator:
             pos = self._pos.sample
             assert isinstance(pos, PositionNed)
             x_m, y_m, z_m, vx, vy = pos.x_m, pos.y_m, pos.z_m, pos.vx_mps, pos.vy_mps
-        speed = airspeed if airspeed is not None else math.hypot(vx, vy)
+        speed_vw = None
+        if self._pair is not None:  # (None: the airspeed is not good; the fallback's step)
+            airspeed = self._airspeed(t, airspeed, u[0], vx, vy)
+            if airspeed is None and self._air_status != "none":
+                speed_vw = self._air_speed(vx, vy)
+        speed = airspeed if airspeed is not None else math.hypot(vx, vy) if speed_vw is None else speed_vw
         why = gate.envelope_problem(roll, pitch, yaw, pqr[2], speed, self._segment)
         if why:
             return self._invalid(t, why)
@@ -324,10 +407,64 @@ class Estimator:
             self.counters.bad_values += 1
             return self._invalid(t, "non-finite measurement")
         self.counters.valid_steps += 1
+        if not self._va_step:  # (a FilterPair step without the airspeed filter: re-seed it later)
+            self._va_behind = True
         if self._observer is not None:
             self._observer(FilterStepInput(self.counters.segments, round(t * 1e6), tuple(du), tuple(dy),
                                            seg.R_ned_from_track, seg.psi_s))  # fmt: skip
         return du, dy, x_m, y_m, z_m
+
+    def _airspeed(
+        self, t: float, airspeed: float | None, throttle: float, vx: float, vy: float
+    ) -> float | None:
+        """With a fallback gain: the airspeed's status at this step (AirspeedCheck), which
+        filters step (``_va_step``: the airspeed one only on a good airspeed) and which one the
+        row reports (``_want``: the airspeed filter while the airspeed is good, and again once
+        it has been good for ``airspeed_recover_s``; the no-airspeed one otherwise). The
+        airspeed to use (None when it is not good)."""
+        air, pair = self._air, self._pair
+        assert air is not None and pair is not None
+        d = self._deferred
+        ran = self.counters.valid_steps - self._na_start  # the no-airspeed filter's steps
+        if (airspeed is not None and self.gate.was_valid and ran * self.period_s >= air.WIND_CHECK_AFTER_S
+                and round(t / self.period_s) % self._wind_every == 0):  # fmt: skip
+            if d is not None:  # (feed_columns: the no-airspeed filter's deferred steps first)
+                d.run_na(pair)
+            assert pair.last_na is not None
+            w = pair.last_na[0]
+            air.inconsistent(airspeed, vx, vy, float(w[0]), float(w[1]))
+        status = air.check(t, airspeed, self.align.airspeed_boot_s, math.hypot(vx, vy), throttle)
+        self._air_status = status
+        steps = self.airspeed_steps
+        steps[status] = steps.get(status, 0) + 1
+        if status != "ok":
+            self._ok_since = None
+            self._va_step, self._want = False, 1  # (_va_behind: set if the step is taken)
+            return None
+        if self._va_behind:  # back: the airspeed filter starts from the no-airspeed one's state
+            if d is not None and d.n:
+                d.run(self.filter)
+            pair.reseed()
+            self._va_behind = False
+        if self._ok_since is None:
+            self._ok_since = t
+        self._va_step = True
+        self._want = 0 if pair.source != 1 or t - self._ok_since >= self._recover_s - 1e-9 else 1
+        return airspeed
+
+    def _air_speed(self, vx: float, vy: float) -> float | None:
+        """The envelope's speed when the airspeed has failed in flight: |v_ground - w|, with
+        the no-airspeed filter's wind (its deferred steps run first); None before its first
+        step (the groundspeed then, as without an airspeed)."""
+        pair = self._pair
+        assert pair is not None
+        d = self._deferred
+        if d is not None:
+            d.run_na(pair)
+        if pair.last_na is None:
+            return None
+        w = pair.last_na[0]
+        return math.hypot(vx - float(w[0]), vy - float(w[1]))
 
     def _new_segment(self, t: float, psi: float, X: np.ndarray) -> None:
         d = self._deferred
@@ -335,20 +472,45 @@ class Estimator:
             d.run(self.filter)
         old = self._segment
         new = start_segment(t, psi, X)
+        filters = [self.filter] if self._pair is None else [self.filter, self._pair.na]
         if old is not None:
             # Carry the wind states: rotate every coefficient's zeta from the old track frame
             # into the new one (the wind is a vector; only its components change).
             Rrel = new.R_ned_from_track.T @ old.R_ned_from_track
-            x = np.array(self.filter.state, dtype=float)
             bs = self.gain.meta.block_size
             idx = list(self.gain.meta.wind_state_indices)
-            for j in range(self.gain.n_p):
-                sl = [j * bs + i for i in idx]
-                x[sl] = Rrel @ x[sl]
-            self.filter.reset(x)
-        self.filter.reset_rigid_body()
-        self.filter.set_track_heading(new.cos_psi, new.sin_psi)
+            for f in filters:
+                x = np.array(f.state, dtype=float)
+                for j in range(self.gain.n_p):
+                    sl = [j * bs + i for i in idx]
+                    x[sl] = Rrel @ x[sl]
+                f.reset(x)
+        for f in filters:
+            f.reset_rigid_body()
+            f.set_track_heading(new.cos_psi, new.sin_psi)
         self.meas.new_segment()
         self._segment = new
         self.gate.was_valid = True
         self.counters.segments += 1
+
+
+def fallback_problem(gain: GainFile, fallback: GainFile) -> str | None:
+    """Why ``fallback`` cannot be ``gain``'s no-airspeed companion (None: it can): the same
+    state space, inputs, rate, trim and airframe, and the first nine measurements of ``gain``
+    without the airspeed."""
+    g, f = gain.meta, fallback.meta
+    if f.measurement_names != g.measurement_names[:9] or "V_a" in f.measurement_names:
+        return f"fallback gain measures {list(f.measurement_names)}, not the gain's first nine without V_a"
+    same = (
+        fallback.n_states == gain.n_states and fallback.n_u == gain.n_u and fallback.n_p == gain.n_p
+        and f.rate_hz == g.rate_hz and f.trim_airspeed_mps == g.trim_airspeed_mps
+        and f.block_size == g.block_size and tuple(f.wind_state_indices) == tuple(g.wind_state_indices)
+        and bool(np.array_equal(fallback.x_trim, gain.x_trim))
+        and bool(np.array_equal(fallback.u_trim, gain.u_trim))
+        and dict(f.actuator_mapping) == dict(g.actuator_mapping)
+    )  # fmt: skip
+    if not same:
+        return ("fallback gain is not the same airframe, trim, rate and state space as the gain "
+                "(states, inputs, gPC terms, rate, trim, actuator mapping must match)")  # fmt: skip
+    return None
+

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from onboard.frames import EnvelopeConfig
+from onboard.rows import EstimateRow
 from onboard.stream_health import HealthConfig
 
 #: What _measure gives a step that may feed the filter: du, dy and the position X (m, NED).
@@ -41,6 +42,16 @@ class EstimatorConfig:
     yaw_jump_rad: float = math.radians(3.0)  # EKF reset: yaw step not explained by the rates
     jump_check_max_dt_s: float = 0.5  # only between samples closer than this
     airspeed_stale_s: float = 1.0  # with an airspeed gain: VFR_HUD (PX4: 4-10 Hz) older is stale
+    # The airspeed checks with a fallback (no-airspeed) gain (onboard.gating.AirspeedCheck):
+    # stuck: within airspeed_resolution_mps of one value for more than airspeed_stuck_s while
+    # the groundspeed moved by more than 1 m/s or the throttle by more than 0.05 in that time;
+    # implausible: NaN, outside [0.5, 2] V_trim, or further than airspeed_wind_margin_mps from
+    # |v_ground - wind| (the no-airspeed filter's wind, checked every 5 s after 30 s).
+    airspeed_stuck_s: float = 3.0
+    airspeed_resolution_mps: float = 0.05
+    airspeed_wind_margin_mps: float = 6.0
+    airspeed_recover_s: float = 5.0  # good this long before the airspeed gain is used again
+    airspeed_blend_s: float = 2.0  # a switch whose estimates differ by > 0.3 m/s is blended over this
     # Autopilot reboot: wind states are carried across an outage (receive clock) up to this
     # long (the air mass does not change in seconds); longer or unknown: the filter restarts.
     carry_wind_max_s: float = 30.0
@@ -81,3 +92,13 @@ class Counters:
 
     def as_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
+
+
+_GAIN_NAMES = ("airspeed", "no-airspeed", "blend")
+
+
+def mark_airspeed(row: EstimateRow, status: str, src: int) -> None:
+    """A valid row not from the airspeed filter alone, or with the airspeed not good (issue #17
+    item 10): its ``airspeed`` status and ``gain`` (0 "airspeed", 1 "no-airspeed", 2 "blend"),
+    set in the estimator's own fresh row (EstimateRow's fields; None: ok, the airspeed gain)."""
+    row.__dict__.update(airspeed=status, gain=_GAIN_NAMES[src])

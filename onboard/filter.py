@@ -284,6 +284,133 @@ class WindFilter:
 _new = object.__new__
 
 
+class FilterPair:
+    """The airspeed gain's filter and its no-airspeed (fallback) companion, run side by side
+    (issue #17 item 10), and which one the rows report.
+
+    Both filters share the state space (the same airframe, rate and augmented model; only the
+    measurement set differs: n_y 10 and 9), so the airspeed filter, held while its airspeed is
+    bad, is re-seeded with the no-airspeed filter's state (:meth:`reseed`) when it comes back.
+    A step's row comes from the filter :meth:`select` is asked for (``want``: 0 airspeed, 1 no
+    airspeed); at a switch the two estimates' difference (|Δw|, 3-D) is the jump; above
+    ``jump_mps`` the rows move from the old estimate to the new one linearly over
+    ``blend_steps`` steps, each a convex combination of the two (mean and covariance), so
+    that no row jumps by more than jump / (blend_steps + 1) plus the filters' own change."""
+
+    def __init__(self, va: WindFilter, na: WindFilter, blend_steps: int, jump_mps: float = 0.3) -> None:
+        self.va, self.na = va, na
+        self.n_y_na = na.gain.n_y
+        self.n_uy_na = na.gain.n_u + na.gain.n_y
+        self.blend_steps = max(1, blend_steps)
+        self.jump_mps = jump_mps
+        self.source: int | None = None  # the filter the rows report (None: no step yet)
+        self.blend_left = 0
+        self.last_va: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.last_na: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.na_steps = 0  # steps of the no-airspeed filter since it started
+        self.steps = [0, 0, 0]  # rows from the airspeed filter, the no-airspeed filter, a blend
+        self.switches = 0
+        self.jumps: list[float] = []  # |Δw| at each switch (m/s)
+
+    def reseed(self) -> None:
+        """The airspeed filter takes the no-airspeed filter's state (its airspeed is back)."""
+        self.va.reset(self.na.state)
+        self.last_va = None
+
+    def select(
+        self, want: int, mv: NDArray[np.float64] | None, cv: NDArray[np.float64] | None,
+        mn: NDArray[np.float64], cn: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:  # fmt: skip
+        """The row's mean and covariance at a step, and what it is (0, 1, 2: blend): ``mv, cv``
+        the airspeed filter's (None: not stepped, its last output holds), ``mn, cn`` the
+        no-airspeed filter's. The arrays returned are the caller's (fresh or given)."""
+        if mv is None:
+            last = self.last_va
+        else:
+            last = self.last_va = (mv, cv)  # type: ignore[assignment]
+        self.last_na = (mn, cn)
+        src = self.source
+        if src is None or (want == 0 and last is None):
+            src = self.source = want if last is not None else 1
+        elif want != src:
+            old, new = (last, (mn, cn)) if src == 0 else ((mn, cn), last)
+            assert old is not None and new is not None
+            jump = float(np.linalg.norm(new[0] - old[0]))
+            self.jumps.append(jump)
+            self.switches += 1
+            self.source = src = want
+            self.blend_left = self.blend_steps if jump > self.jump_mps else 0
+        if self.blend_left and last is not None:
+            n = self.blend_steps
+            w = (n + 1 - self.blend_left) / (n + 1)  # weight of the new source
+            self.blend_left -= 1
+            a, b = (mn, cn) if src == 0 else last  # old
+            c, d = last if src == 0 else (mn, cn)  # new
+            self.steps[2] += 1
+            return (1.0 - w) * a + w * c, (1.0 - w) * b + w * d, 2
+        self.steps[src] += 1
+        if src == 0:
+            assert last is not None
+            return last[0], last[1], 0
+        return mn, cn, 1
+
+    def step_ned(
+        self, du: list[float], dy: list[float], va_step: bool, want: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+        """Both filters' step (the airspeed one when ``va_step``), and :meth:`select`."""
+        mv = cv = None
+        if va_step:
+            mv, cv = self.va.step_ned(du, dy)
+        mn, cn = self.na.step_ned(du, dy[: self.n_y_na])
+        self.na_steps += 1
+        return self.select(want, mv, cv, mn, cn)
+
+    def step_many(
+        self, uy: NDArray[np.float64], va_step: list[bool], want: list[int],
+        na: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[int]]:  # fmt: skip
+        """:meth:`step_ned` of k steps at once (WindFilter.step_many of each filter, the
+        airspeed one on its steps only): means (k, 3), covariances (k, 3, 3), and each row's
+        source. ``na``: the no-airspeed filter's outputs of these k steps, already stepped."""
+        k = uy.shape[0]
+        if na is None:
+            mn, cn = self.na.step_many(np.ascontiguousarray(uy[:, : self.n_uy_na]))
+            self.na_steps += k
+        else:
+            mn, cn = na
+        if all(va_step):
+            mv, cv = self.va.step_many(uy)
+            if self.source == 0 and not self.blend_left and all(w == 0 for w in want):
+                self.steps[0] += k
+                self.last_va, self.last_na = (mv[-1], cv[-1]), (mn[-1], cn[-1])
+                return mv, cv, [0] * k
+            idx = list(range(k))
+        else:
+            idx = [i for i, s in enumerate(va_step) if s]
+            mv, cv = self.va.step_many(uy[idx]) if idx else (np.empty((0, 3)), np.empty((0, 3, 3)))
+        means, covs = np.empty((k, 3)), np.empty((k, 3, 3))
+        srcs = []
+        j = 0
+        for i in range(k):
+            a = b = None
+            if j < len(idx) and idx[j] == i:
+                a, b = mv[j], cv[j]
+                j += 1
+            m, c, s = self.select(want[i], a, b, mn[i], cn[i])
+            means[i], covs[i] = m, c
+            srcs.append(s)
+        return means, covs, srcs
+
+    def summary(self, period_s: float) -> dict[str, object]:
+        return {
+            "time_on_airspeed_gain_s": self.steps[0] * period_s,
+            "time_on_fallback_gain_s": self.steps[1] * period_s,
+            "time_blending_s": self.steps[2] * period_s,
+            "switches": self.switches,
+            "max_switch_jump_mps": max(self.jumps) if self.jumps else None,
+        }
+
+
 def simulate(
     gain: GainFile,
     du_seq: ArrayLike,

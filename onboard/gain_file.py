@@ -36,10 +36,27 @@ Checksum: ``arrays_sha256`` in the metadata is the SHA-256 over every array exce
 Arrays are stored canonically as little-endian float64 (``<f8``), ``multi_indices`` as
 ``<i8`` and ``meta_json`` as ``|u1``.
 
+Schema version 2 (issue #17 item 5) adds the member ``checksum`` (``|u1``, 64 ASCII hex
+digits): SHA-256 of ``b"windgpc gain file v2\\0"`` followed by the raw ``meta_json`` bytes.
+The metadata holds ``arrays_sha256``, so the checksum covers metadata and arrays. The
+optional member ``signature`` (``|u1``, 64 hex digits) is HMAC-SHA-256 keyed with a 32-byte
+key over the 64 ASCII hex digits of ``checksum`` (``synth --sign-key``; the runtime's
+``--gain-key`` refuses a gain without a valid one). Version 1 files (no ``checksum``: their
+metadata is not covered) are still read, with a one-line warning on stderr.
+
+Before anything is allocated the reader checks the zip directory (known member names,
+sizes under ``max_bytes`` in total, compression ratio) and every member's ``.npy`` header
+(dtype, shape, size) against the metadata; metadata JSON is limited in size and nesting
+depth and checked for types. After reading: the checksums, finite values, shapes, and a
+stable Φ (spectral radius < 1).
+
 Errors are :class:`onboard.errors.GainFileError` with a one-line message
 ``gain file <path>: <reason>``.
 
 This module imports numpy and the standard library only.
+
+The container's names, size caps and low-level checks (zip directory, .npy headers,
+metadata JSON, stability of Φ) are in onboard.gain_format; the names are re-exported here.
 """
 
 from __future__ import annotations
@@ -47,34 +64,63 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import hashlib
+import hmac
 import json
 import math
 import os
+import re
 import tempfile
-import zipfile
-import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.lib.npyio import NpzFile
 from numpy.typing import ArrayLike, NDArray
 
-from onboard.errors import GainFileError
+from onboard.errors import ConfigError, GainFileError
+from onboard.gain_format import (
+    ARRAY_NAMES,
+    CHECKSUM_KEY,
+    DEFAULT_MAX_MB,
+    FLOAT_ARRAYS,
+    INT_ARRAYS,
+    MAX_COMPRESSION_RATIO,
+    MAX_META_BYTES,
+    MAX_META_DEPTH,
+    META_KEY,
+    SCHEMA_VERSION,
+    SIGNATURE_KEY,
+    _check_schema,
+    _directory,
+    _fail,
+    _header,
+    _meta_type_problem,
+    _one_line,
+    _open_zip,
+    _parse_meta,
+    _read_member,
+    _small_text,
+    _stability_problem,
+    _warn,
+)
 
-SCHEMA_VERSION = 1
-"""Newest schema version this module reads and the one it writes."""
+__all__ = [
+    "ARRAY_NAMES", "CHECKSUM_KEY", "DEFAULT_MAX_MB", "FLOAT_ARRAYS", "INT_ARRAYS", "KEY_BYTES",
+    "MAX_COMPRESSION_RATIO", "MAX_META_BYTES", "MAX_META_DEPTH", "META_KEY", "N_WIND",
+    "SCHEMA_VERSION", "SIGNATURE_KEY", "GainFile", "GainMeta", "arrays_sha256",
+    "block_rigid_body_indices", "gain_signature", "graded_lex_multi_indices", "hermite_norms",
+    "load_gain_key", "meta_checksum", "names_with_units", "read_gain_file", "synthetic_gain",
+    "write_gain_file",
+]  # fmt: skip
 
-FLOAT_ARRAYS: tuple[str, ...] = ("Phi", "Gamma_u", "Gamma_y", "Z_map", "norms", "x_trim", "u_trim")
-INT_ARRAYS: tuple[str, ...] = ("multi_indices",)
-ARRAY_NAMES: tuple[str, ...] = tuple(sorted(FLOAT_ARRAYS + INT_ARRAYS))
-META_KEY = "meta_json"
+
+_CHECKSUM_PREFIX = b"windgpc gain file v2\0"
+KEY_BYTES = 32
+_HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
+
 N_WIND = 3  # wind components per gPC coefficient (track-frame x, y, z)
 
-_ZIP_MAGIC = b"PK\x03\x04"
-_EMPTY_ZIP_MAGIC = b"PK\x05\x06"
 
 
 @dataclass(frozen=True)
@@ -296,11 +342,48 @@ def _json_default(obj: object) -> object:
     raise TypeError(f"{type(obj).__name__} is not JSON-serializable")
 
 
-def write_gain_file(path: str | os.PathLike[str], gain: GainFile) -> GainFile:
+def meta_checksum(meta_bytes: bytes) -> str:
+    """Schema-2 checksum (hex): SHA-256 of the prefix and the raw ``meta_json`` bytes."""
+    return hashlib.sha256(_CHECKSUM_PREFIX + meta_bytes).hexdigest()
+
+
+def gain_signature(key: bytes, checksum_hex: str) -> str:
+    """HMAC-SHA-256 (hex) of the checksum's 64 ASCII hex digits."""
+    return hmac.new(key, checksum_hex.encode("ascii"), hashlib.sha256).hexdigest()
+
+
+def load_gain_key(spec: str) -> bytes:
+    """A gain signing key: a file holding 32 raw bytes or 64 hex digits (surrounding
+    whitespace ignored), or 64 hex digits given directly (the WIND_COV key formats).
+    ConfigError (one line, exit 2) otherwise."""
+    text = spec.strip()
+    if _HEX64.match(text):
+        return bytes.fromhex(text)
+    p = Path(text).expanduser()
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"gain key {text!r}: neither 64 hex digits nor an existing file") from None
+    except OSError as exc:
+        raise ConfigError(f"gain key file {p}: cannot read: {exc.strerror or exc}") from None
+    if len(data) == KEY_BYTES:
+        return data
+    stripped = data.strip().decode("ascii", errors="replace")
+    if _HEX64.match(stripped):
+        return bytes.fromhex(stripped)
+    raise ConfigError(f"gain key file {p}: expected {KEY_BYTES} raw bytes or 64 hex digits, "
+                      f"got {len(data)} bytes")
+
+
+def write_gain_file(
+    path: str | os.PathLike[str], gain: GainFile, sign_key: bytes | None = None
+) -> GainFile:
     """Write ``gain`` to ``path`` atomically (temp file + rename, no ``.npz`` suffix added).
 
-    Fills ``meta.arrays_sha256`` (always recomputed) and ``meta.created_utc`` (when empty);
-    returns the GainFile as written, so ``read_gain_file(path) == returned`` field by field.
+    Fills ``meta.arrays_sha256`` (always recomputed) and ``meta.created_utc`` (when empty),
+    writes the schema-2 ``checksum`` member and, with ``sign_key`` (32 bytes), the
+    ``signature`` member; returns the GainFile as written, so ``read_gain_file(path) ==
+    returned`` field by field.
     """
     p = Path(path)
     arrays = {name: _canonical(name, a) for name, a in gain.arrays().items()}
@@ -318,7 +401,15 @@ def write_gain_file(path: str | os.PathLike[str], gain: GainFile) -> GainFile:
         )
     except (TypeError, ValueError) as exc:
         raise GainFileError(f"gain file {p}: metadata is not JSON-serializable ({exc})") from exc
-    arrays[META_KEY] = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
+    meta_bytes = text.encode("utf-8")
+    arrays[META_KEY] = np.frombuffer(meta_bytes, dtype=np.uint8)
+    checksum = meta_checksum(meta_bytes)
+    arrays[CHECKSUM_KEY] = np.frombuffer(checksum.encode("ascii"), dtype=np.uint8)
+    if sign_key is not None:
+        if len(sign_key) != KEY_BYTES:
+            raise GainFileError(f"gain file {p}: signing key must be {KEY_BYTES} bytes")
+        sig = gain_signature(sign_key, checksum)
+        arrays[SIGNATURE_KEY] = np.frombuffer(sig.encode("ascii"), dtype=np.uint8)
     fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent or ".")
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -331,92 +422,134 @@ def write_gain_file(path: str | os.PathLike[str], gain: GainFile) -> GainFile:
     return dataclasses.replace(gain, meta=meta)
 
 
-# -- read ------------------------------------------------------------------------------------
-def _fail(path: Path, reason: str) -> GainFileError:
-    return GainFileError(f"gain file {path}: {reason}")
 
 
-def _open_archive(p: Path) -> NpzFile:
-    if not p.exists():
-        raise _fail(p, "not found")
-    if not p.is_file():
-        raise _fail(p, "not a regular file")
-    with p.open("rb") as fh:
-        head = fh.read(4)
-    if not zipfile.is_zipfile(p):
-        if head in (_ZIP_MAGIC, _EMPTY_ZIP_MAGIC):
-            raise _fail(p, "truncated or corrupt zip archive (cannot read its directory)")
-        raise _fail(p, "not a .npz (zip) archive")
-    try:
-        return np.load(p, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise _fail(p, f"unreadable archive ({_one_line(exc)})") from exc
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
 
 
-def _member(p: Path, npz: NpzFile, name: str) -> NDArray[Any]:
-    if name not in npz.files:
-        raise _fail(p, f"missing array '{name}'")
-    try:
-        return np.asarray(npz[name])
-    except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
-        raise _fail(p, f"corrupt archive member '{name}' ({_one_line(exc)})") from exc
 
 
-def _read_meta_doc(p: Path, npz: NpzFile) -> dict[str, Any]:
-    raw = _member(p, npz, META_KEY)
-    if raw.dtype != np.uint8 or raw.ndim != 1:
-        raise _fail(p, f"'{META_KEY}' must be a uint8 vector, got {raw.dtype} {raw.shape}")
-    try:
-        doc = json.loads(raw.tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise _fail(p, f"metadata is not valid UTF-8 JSON ({_one_line(exc)})") from exc
-    if not isinstance(doc, dict):
-        raise _fail(p, "metadata is not a JSON object")
-    return doc
 
 
-def _check_schema(p: Path, doc: Mapping[str, Any]) -> None:
-    version = doc.get("schema_version")
-    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
-        raise _fail(p, f"bad schema_version {version!r}")
-    if version > SCHEMA_VERSION:
-        raise _fail(
-            p,
-            f"unknown schema_version {version} (this reader supports up to {SCHEMA_VERSION}); "
-            "upgrade windgpc",
-        )
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+def _header_problem(meta: GainMeta, shapes: Mapping[str, tuple[int, ...]]) -> str | None:
+    """Shapes declared by the .npy headers against the metadata, before any allocation."""
+    norms = shapes["norms"]
+    if len(norms) != 1 or norms[0] == 0:
+        return f"norms must be a non-empty vector, got shape {norms}"
+    n_p = norms[0]
+    bs = meta.block_size
+    if bs <= 0:
+        return f"block_size must be positive, got {bs}"
+    n = bs * n_p
+    n_u, n_y = len(meta.input_names), len(meta.measurement_names)
+    expect = {
+        "Phi": (n, n), "Gamma_u": (n, n_u), "Gamma_y": (n, n_y), "Z_map": (N_WIND * n_p, n),
+        "u_trim": (n_u,), "multi_indices": (n_p, len(meta.uncertain_set)),
+    }
+    for name, shape in expect.items():
+        if shapes[name] != shape:
+            return (f"{name} must have shape {shape} (block_size {bs}, N_p {n_p}, {n_u} inputs, "
+                    f"{n_y} measurements), its header declares {shapes[name]}")
+    if len(shapes["x_trim"]) != 1:
+        return f"x_trim must be a vector, got shape {shapes['x_trim']}"
+    return None
+
+
+
+
 
 
 def read_gain_file(
     path: str | os.PathLike[str],
     expect_airframe_sha256: str | None = None,
     expect_rate_hz: float | None = None,
+    *,
+    key: bytes | None = None,
+    max_bytes: int | None = None,
 ) -> GainFile:
     """Read and verify a gain file.
 
-    Order of checks (first failure wins): file exists; is a zip; metadata JSON; schema
-    version; required metadata keys; every array present; SHA-256 of the arrays; shapes;
-    then the caller's expectations (airframe hash, rate within 1e-9 relative).
+    Order of checks (first failure wins): file exists; is a zip; directory (known members,
+    total uncompressed size ≤ ``max_bytes``, default ``DEFAULT_MAX_MB``; compression ratio);
+    metadata size, depth, JSON; schema version; metadata types and keys; every array
+    present and its .npy header against the metadata; schema-2 checksum over the metadata;
+    signature (when ``key`` is given); only then are the arrays read: SHA-256 of the arrays,
+    finite values and shapes, stable Φ; then the caller's expectations (airframe hash, rate
+    within 1e-9 relative). A version-1 file (metadata not covered) is read with a warning
+    on stderr, and refused when ``key`` is given (it cannot be signed).
     """
     p = Path(path)
-    npz = _open_archive(p)
-    with npz:
-        doc = _read_meta_doc(p, npz)
-        _check_schema(p, doc)
+    cap = int(DEFAULT_MAX_MB * 1e6) if max_bytes is None else int(max_bytes)
+    zf = _open_zip(p)
+    with zf:
+        members = _directory(p, zf, cap)
+        if META_KEY not in members:
+            raise _fail(p, f"missing array '{META_KEY}'")
+        shape, dtype = _header(p, zf, members[META_KEY], META_KEY)
+        if dtype != np.uint8 or len(shape) != 1:
+            raise _fail(p, f"'{META_KEY}' must be a uint8 vector, got {dtype} {shape}")
+        meta_bytes = _read_member(p, zf, members[META_KEY], META_KEY).tobytes()
+        doc = _parse_meta(p, meta_bytes)
+        version = _check_schema(p, doc)
+        problem = _meta_type_problem(doc)
+        if problem is not None:
+            raise _fail(p, f"bad metadata: {problem}")
         try:
             meta = GainMeta.from_json_dict(doc)
         except KeyError as exc:
             raise _fail(p, f"metadata lacks key '{exc.args[0]}'") from exc
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise _fail(p, f"bad metadata ({_one_line(exc)})") from exc
-        arrays = {name: _member(p, npz, name) for name in ARRAY_NAMES}
-    for name, a in arrays.items():
-        if a.dtype.kind not in "fiu":
-            raise _fail(p, f"array '{name}' has non-numeric dtype {a.dtype}")
+        shapes: dict[str, tuple[int, ...]] = {}
+        for name in ARRAY_NAMES:
+            if name not in members:
+                raise _fail(p, f"missing array '{name}'")
+            shapes[name] = _header(p, zf, members[name], name)[0]
+        problem = _header_problem(meta, shapes)
+        if problem is not None:
+            raise _fail(p, f"inconsistent gain: {problem}")
+        if version >= 2:
+            if CHECKSUM_KEY not in members:
+                raise _fail(p, f"schema version {version} without its '{CHECKSUM_KEY}' member")
+            stored = _small_text(p, zf, members[CHECKSUM_KEY], CHECKSUM_KEY)
+            computed = meta_checksum(meta_bytes)
+            if not hmac.compare_digest(stored.encode(), computed.encode()):
+                raise _fail(p, f"bad checksum: metadata hashes to {computed[:12]}…, the file says "
+                               f"{stored[:12]}… (file corrupted or edited)")
+            if key is not None:
+                if SIGNATURE_KEY not in members:
+                    raise _fail(p, "not signed (--gain-key requires a signed gain: synth --sign-key)")
+                sig = _small_text(p, zf, members[SIGNATURE_KEY], SIGNATURE_KEY)
+                if not hmac.compare_digest(sig.encode(), gain_signature(key, computed).encode()):
+                    raise _fail(p, "bad signature (not signed with this --gain-key)")
+        elif key is not None:
+            raise _fail(p, "schema version 1 cannot be signed (--gain-key requires a signed "
+                           "version-2 gain: re-run synth --sign-key)")
+        arrays = {name: _read_member(p, zf, members[name], name) for name in ARRAY_NAMES}
+    if version < 2:
+        _warn(f"gain file {p}: warning: schema version 1: the checksum covers the arrays only, "
+              "not the metadata (re-write it with this windgpc to cover both)")
     computed = arrays_sha256(arrays)
     if computed != meta.arrays_sha256:
         raise _fail(
@@ -429,8 +562,13 @@ def read_gain_file(
         gain = GainFile(**arrays, meta=meta, extra=extra if isinstance(extra, dict) else {})
     except GainFileError as exc:
         raise _fail(p, str(exc)) from exc
+    problem = _stability_problem(gain.Phi)
+    if problem is not None:
+        raise _fail(p, problem)
     _check_expectations(p, gain, expect_airframe_sha256, expect_rate_hz)
     return gain
+
+
 
 
 def _check_expectations(
@@ -519,7 +657,12 @@ def synthetic_gain(
         input_units=("-",) * n_u,
         measurement_names=tuple(f"y{i}" for i in range(n_y)),
         measurement_units=("-",) * n_y,
-        actuator_mapping={"throttle": "u0"},
+        actuator_mapping={
+            "aileron": [1], "elevator": [2], "rudder": [3], "throttle": [4],
+            "aileron_sign": 1.0, "elevator_sign": 1.0, "rudder_sign": 1.0,
+            "pwm_min_us": 1000.0, "pwm_center_us": 1500.0, "pwm_max_us": 2000.0,
+            "surface_max_rad": 0.35,
+        },
         uncertain_set=tuple(f"xi{k}" for k in range(n_xi)),
         basis_family="hermite" if n_xi > 0 else "none",
         order=order if n_xi > 0 else 0,

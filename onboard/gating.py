@@ -142,9 +142,10 @@ class ValidityGate:
         return unhealthy
 
     def airspeed_problem(self, t: float, airspeed: float | None, airspeed_boot_s: float | None) -> str | None:
-        """With an airspeed measurement: no VFR_HUD yet, or older than ``airspeed_stale_s``."""
+        """With an airspeed measurement and no fallback gain: no VFR_HUD yet (or NaN), or older
+        than ``airspeed_stale_s``."""
         if airspeed is None or airspeed_boot_s is None:
-            return "no data yet: airspeed (VFR_HUD)"
+            return "no data yet: airspeed (VFR_HUD); no fallback gain"
         if t - airspeed_boot_s > self.cfg.airspeed_stale_s:
             return f"stale: airspeed ({t - airspeed_boot_s:.2f} s old)"
         return None
@@ -202,3 +203,78 @@ class ValidityGate:
         self.lowpass = None
         self.straight_since = None
         self.was_valid = False
+
+
+#: What AirspeedCheck.check says of the airspeed at a step (the JSON-lines key "airspeed").
+AIRSPEED_STATUSES = ("ok", "none", "stale", "stuck", "implausible")
+
+
+class AirspeedCheck:
+    """Whether VFR_HUD's airspeed may feed the airspeed gain at a step, when a no-airspeed
+    (fallback) gain runs beside it (issue #17 item 10). :meth:`check` gives one of
+    AIRSPEED_STATUSES:
+
+    - ``none``: no VFR_HUD seen in this run (a log or link without airspeed);
+    - ``stale``: the newest is older than ``airspeed_stale_s``;
+    - ``implausible``: NaN, negative or outside [0.5, 2] V_trim; or (:meth:`inconsistent`,
+      every WIND_CHECK_EVERY_S in straight flight) further than ``airspeed_wind_margin_mps``
+      from |v_ground - w| with the no-airspeed filter's wind w, horizontal, once that filter
+      has run 30 s;
+    - ``stuck``: within ``airspeed_resolution_mps`` of one value for more than
+      ``airspeed_stuck_s`` while the groundspeed changed by more than ``STUCK_GROUNDSPEED_MPS``
+      or the throttle by more than ``STUCK_THROTTLE`` (a live pitot moves with them);
+    - ``ok`` otherwise."""
+
+    STUCK_GROUNDSPEED_MPS = 1.0
+    STUCK_THROTTLE = 0.05
+    WIND_CHECK_AFTER_S = 30.0
+    WIND_CHECK_EVERY_S = 5.0
+
+    def __init__(self, cfg: EstimatorConfig, v_trim: float) -> None:
+        self.lo, self.hi = 0.5 * v_trim, 2.0 * v_trim
+        self.stale_s = cfg.airspeed_stale_s
+        self.res = cfg.airspeed_resolution_mps
+        self.stuck_s = cfg.airspeed_stuck_s
+        self.margin = cfg.airspeed_wind_margin_mps
+        # stuck detector: the value held, since when, and the groundspeed / throttle range since
+        self._ref: float | None = None
+        self._t0 = 0.0
+        self._span = [0.0, 0.0, 0.0, 0.0]  # groundspeed min, max; throttle min, max
+        self.wind_bad = False  # the last wind-consistency verdict (inconsistent)
+
+    def check(self, t: float, airspeed: float | None, airspeed_boot_s: float | None,
+              groundspeed: float, throttle: float) -> str:  # fmt: skip
+        if airspeed_boot_s is None:
+            return "none"
+        if t - airspeed_boot_s > self.stale_s:
+            return "stale"
+        if airspeed is None or not self.lo <= airspeed <= self.hi:  # (None: NaN, alignment)
+            self._ref = None
+            return "implausible"
+        span = self._span
+        if self._ref is None or abs(airspeed - self._ref) > self.res:
+            self._ref, self._t0 = airspeed, t
+            span[0] = span[1] = groundspeed
+            span[2] = span[3] = throttle
+        else:
+            if groundspeed < span[0]:
+                span[0] = groundspeed
+            elif groundspeed > span[1]:
+                span[1] = groundspeed
+            if throttle < span[2]:
+                span[2] = throttle
+            elif throttle > span[3]:
+                span[3] = throttle
+            moved = span[1] - span[0] > self.STUCK_GROUNDSPEED_MPS or span[3] - span[2] > self.STUCK_THROTTLE
+            if t - self._t0 > self.stuck_s and moved:
+                return "stuck"
+        return "implausible" if self.wind_bad else "ok"
+
+    def inconsistent(
+        self, airspeed: float | None, vx: float, vy: float, wind_n: float, wind_e: float
+    ) -> bool:
+        """The wind-consistency test (kept in ``wind_bad`` until the next one): the horizontal
+        air-relative speed |v_ground - w| against the airspeed."""
+        air = math.hypot(vx - wind_n, vy - wind_e)
+        self.wind_bad = airspeed is not None and abs(air - airspeed) > self.margin
+        return self.wind_bad

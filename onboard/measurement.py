@@ -6,8 +6,9 @@
   running mean in valid flight: see :meth:`MeasurementBuilder.build`);
 - dy: the rigid-body perturbations in the segment's track frame (onboard.frames.
   measurement_perturbation); with an airspeed gain, Delta V_a = VFR_HUD.airspeed - V_trim
-  appended; with ``heading_residual``, the second-order track-frame motion of a heading off
-  psi_s (frames.heading_residual_rates) integrated over the segment and removed from Delta X_T.
+  appended (0.0 when a fallback gain steps instead: the airspeed is not good); with
+  ``heading_residual``, the second-order track-frame motion of a heading off psi_s
+  (frames.heading_residual_rates) integrated over the segment and removed from Delta X_T.
 """
 
 from __future__ import annotations
@@ -152,8 +153,10 @@ class MeasurementBuilder:
         v_trim = self.v_trim
         dy = measurement_perturbation(seg, t, x_m, y_m, z_m, roll, pitch, yaw, pqr, theta_ref, v_trim)
         if self.use_airspeed:
-            assert airspeed is not None
-            dy.append(airspeed - v_trim)  # Delta V_a ~ Delta u_r (offline_synth.augment)
+            # Delta V_a ~ Delta u_r (offline_synth.augment); None (with a fallback gain: the
+            # airspeed is not good, only the no-airspeed filter steps, on dy[:9]): 0.0 held
+            # in its place, unused
+            dy.append(airspeed - v_trim if airspeed is not None else 0.0)
         if self.cfg.heading_residual:
             # The segment's steps are consecutive valid ones (an invalid step ends the segment):
             # trapezoid from its start, where dpsi = 0.

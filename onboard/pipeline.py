@@ -32,6 +32,10 @@ Decisions (issue #5 items 2 and 5):
   (:func:`install_stop_signals`). The source is stopped first, the rows of the records
   already queued are computed and written, then every sink is closed (flushed). A second
   signal cancels the draining.
+* **Link outages** (live only; issue #17 item 11): a wall-clock watchdog writes one invalid row
+  per step period ("link: no data for 2.0 s", on the run clock) once no record has come for
+  ``outage_after_s``; the steps it wrote are not written again when data returns
+  (:meth:`Pipeline._link_watchdog`, ``Estimator.outage_step``).
 * **Rates** per message type: :class:`~onboard.rates.RateMeter`, over a sliding window and over the whole
   run. Live links meter records as they arrive (before the queue: the rates the autopilot
   actually delivers); a replay meters the records it reads, on the log's receive clock
@@ -132,6 +136,9 @@ class PipelineConfig:
     replay_columns: bool = True
     rate_window_s: float = 5.0
     status_interval_s: float = 0.0
+    # live: after this long (wall clock) without a record, one invalid row per step period
+    # ("link: no data for 2.0 s") until data returns (issue #17 item 11); 0: never
+    outage_after_s: float = 2.0
 
 
 class _StopRequest:
@@ -183,6 +190,8 @@ class Pipeline:
         self._stop: _StopRequest | None = None
         self._sinks_closed = False
         self.last_row: EstimateRow | None = None
+        self.last_intake_mono: float | None = None  # wall (monotonic) time of the last live batch
+        self.outage_rows = 0  # invalid rows the link watchdog wrote
 
     # -- intake ------------------------------------------------------------------------
     def _queue(self) -> asyncio.Queue[IntakeBatch | None]:
@@ -194,6 +203,7 @@ class Pipeline:
         """Non-blocking hand-off for live links: drops (and counts) when the queue is full."""
         if not batch:
             return
+        self.last_intake_mono = time.monotonic()
         q = self._queue()
         try:
             q.put_nowait(batch)
@@ -435,6 +445,7 @@ class Pipeline:
         consumer = asyncio.create_task(self._consume(), name="estimator")
         restore = install_stop_signals(stop, consumer) if handle_signals else None
         status: asyncio.Task[None] | None = None
+        watchdog: asyncio.Task[None] | None = None
         errors: list[str] = []
         try:
             try:
@@ -448,6 +459,8 @@ class Pipeline:
                 on_open(source)
             if self.cfg.status_interval_s > 0:
                 status = asyncio.create_task(self._status_loop(source), name="status")
+            if self.cfg.outage_after_s > 0:
+                watchdog = asyncio.create_task(self._link_watchdog(), name="link-watchdog")
             waits = {
                 asyncio.ensure_future(stop.event.wait()): "signal",
                 asyncio.ensure_future(source.closed.wait()): "link closed",
@@ -470,6 +483,8 @@ class Pipeline:
                 stop.set(f"link closed: {source.error}" if source.error else "link closed")
             if status is not None:
                 status.cancel()
+            if watchdog is not None:
+                watchdog.cancel()
             await source.close()
             await self._finish(consumer)
         finally:
@@ -477,6 +492,8 @@ class Pipeline:
                 restore()
             if status is not None:
                 status.cancel()
+            if watchdog is not None:
+                watchdog.cancel()
             if not consumer.done():
                 consumer.cancel()
             errors = self.close_sinks()
@@ -487,8 +504,45 @@ class Pipeline:
         if rates is not None:
             summary["rates_hz"] = rates
         summary["source"] = link
+        summary["link_outage_rows"] = self.outage_rows
         summary["errors"] = errors
         return summary
+
+    async def _link_watchdog(self) -> None:
+        """Live link outages (issue #17 item 11): once no record has come for ``outage_after_s``
+        of wall time (and the queue is empty), one invalid row per step period of wall time
+        ("link: no data for X s", on the run clock: Estimator.outage_step), until data returns;
+        those steps are then not written again. One row per step, not one per second: the rows
+        stay the step grid every reader expects (as a reboot's outage rows), and the steps the
+        data would have taken are exactly the ones written. Invalid rows are never sent as
+        WIND_COV. The rows are written between the estimator task's batches (one event loop)."""
+        est = self.estimator
+        period = est.period_s
+        after = self.cfg.outage_after_s
+        q = self._queue()
+        written_since: float | None = None  # the last intake time the rows so far are for
+        n_written = 0
+        while True:
+            await asyncio.sleep(period)
+            last = self.last_intake_mono
+            if last is None or not q.empty():
+                continue
+            silent = time.monotonic() - last
+            if silent < after:
+                continue
+            if written_since != last:
+                written_since, n_written = last, 0
+            due = int((silent - after) / period) + 1
+            rows = []
+            while n_written < due:
+                row = est.outage_step(f"link: no data for {after + n_written * period:.1f} s")
+                if row is None:
+                    break
+                rows.append(row)
+                n_written += 1
+            if rows:
+                self.outage_rows += len(rows)
+                self._emit_many(rows)
 
     async def _status_loop(self, source: LiveSource) -> None:
         while True:

@@ -78,6 +78,10 @@ class EstimateRow:
     position_ned_m: optional vehicle position (N, E, D) for the 3D track (rerun sink).
     time_usec: optional MAVLink timestamp for WIND_COV (default round(time_s·1e6)).
     alt_msl_m: optional altitude (MSL) for WIND_COV.wind_alt (NaN when unknown).
+    airspeed, gain: with a no-airspeed fallback gain (issue #17 item 10), on a valid row not
+        from the airspeed gain alone or with the airspeed not good: the airspeed's status
+        ("ok", "none", "stale", "stuck", "implausible") and the gain the row is from
+        ("airspeed", "no-airspeed", "blend"); None (the default): ok, the airspeed gain.
     """
 
     time_s: float
@@ -90,6 +94,8 @@ class EstimateRow:
     position_ned_m: NDArray[np.float64] | None = None
     time_usec: int | None = None
     alt_msl_m: float | None = None
+    airspeed: str | None = None
+    gain: str | None = None
 
     def __post_init__(self) -> None:
         # Normalized in the instance dict (what object.__setattr__ does on a frozen dataclass).
@@ -131,7 +137,7 @@ class EstimateRow:
         row.__dict__.update(
             time_s=float(time_s), valid=bool(valid), wind_ned_mps=wind_ned_mps, var_ned_m2ps2=var_ned_m2ps2,
             cov_ned=cov_ned, reason=reason, parametric=bool(parametric), position_ned_m=position_ned_m,
-            time_usec=time_usec, alt_msl_m=alt_msl_m,
+            time_usec=time_usec, alt_msl_m=alt_msl_m, airspeed=None, gain=None,
         )  # fmt: skip
         return row
 
@@ -174,7 +180,7 @@ class EstimateRow:
 
 def step_row(
     time_s: float, wind_ned_mps: NDArray[np.float64], cov_ned: NDArray[np.float64], parametric: bool,
-    position_ned_m: NDArray[np.float64], time_usec: int,
+    position_ned_m: NDArray[np.float64], time_usec: int, alt_msl_m: float | None = None,
 ) -> EstimateRow:  # fmt: skip
     """The valid row ``EstimateRow.handed_over`` makes of the estimator's own fresh float64
     arrays (wind (3,), covariance (3, 3), position (3,)), made read-only where they are, the
@@ -189,7 +195,7 @@ def step_row(
     row.__dict__.update(
         time_s=time_s, valid=True, wind_ned_mps=wind_ned_mps, var_ned_m2ps2=cov_ned.diagonal(),
         cov_ned=cov_ned, reason="", parametric=parametric, position_ned_m=position_ned_m,
-        time_usec=time_usec, alt_msl_m=None,
+        time_usec=time_usec, alt_msl_m=alt_msl_m, airspeed=None, gain=None,
     )  # fmt: skip
     return row
 
@@ -203,5 +209,6 @@ def invalid_step_row(time_s: float, reason: str, parametric: bool, time_usec: in
     row.__dict__.update(
         time_s=time_s, valid=False, wind_ned_mps=NAN3_RO, var_ned_m2ps2=NAN3_RO, cov_ned=NAN33_RO,
         reason=reason, parametric=parametric, position_ned_m=None, time_usec=time_usec, alt_msl_m=None,
+        airspeed=None, gain=None,
     )  # fmt: skip
     return row

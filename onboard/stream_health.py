@@ -19,25 +19,46 @@ window of the autopilot's time:
 
 A stream is only judged after it has been seen for one full window. A slow stream is cleared
 when it is back above ``clear_rate_fraction`` (hysteresis: a stream whose count sits at the
-limit does not flicker between valid and invalid), about 0.75 of a window after its rate is
-restored (0.4 s at 50 Hz, 0.6 s at 10 Hz).
+limit does not flicker between valid and invalid), by default ``(1 + min_rate_fraction) / 2``
+(0.75 for the default 0.5; always above the limit, so the band never inverts: issue #17
+item 8), about 0.75 of a window after its rate is restored (0.4 s at 50 Hz, 0.6 s at 10 Hz).
+The window deques are capped (``maxlen``, :data:`MAX_WINDOW_SAMPLES`): memory stays bounded
+whatever the clock does (issue #17 item 7).
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+#: Most samples a stream's window holds: 60 s (the largest ``rate_window_s``) at 1 kHz.
+MAX_WINDOW_SAMPLES = 65_536
+
 
 @dataclass(frozen=True)
 class HealthConfig:
+    """``clear_rate_fraction`` NaN (the default): ``(1 + min_rate_fraction) / 2``, halfway
+    between the slow limit and the full rate (issue #17 item 8: a fixed 0.75 inverted the
+    hysteresis for a limit above it). The default limit 0.5 clears at 0.75, as before."""
+
     rate_window_s: float = 0.5
     window_periods: float = 8.0
     min_rate_fraction: float = 0.5
-    clear_rate_fraction: float = 0.75  # hysteresis: a slow stream is cleared at this fraction
+    clear_rate_fraction: float = math.nan  # hysteresis: a slow stream is cleared at this fraction
     baseline_tau_s: float = 30.0
     max_link_fault_fraction: float = 0.1
+
+    def __post_init__(self) -> None:
+        f = self.min_rate_fraction
+        if not 0.0 < f < 1.0:
+            raise ValueError(f"min_rate_fraction must be in (0, 1), got {f}")
+        if math.isnan(self.clear_rate_fraction):
+            object.__setattr__(self, "clear_rate_fraction", (1.0 + f) / 2.0)
+        elif not f <= self.clear_rate_fraction <= 1.0:
+            raise ValueError(f"clear_rate_fraction must be in [min_rate_fraction, 1], "
+                             f"got {self.clear_rate_fraction}")
 
 
 class StreamHealth:
@@ -48,8 +69,9 @@ class StreamHealth:
     def __init__(self, cfg: HealthConfig, expected_hz: float | None = None) -> None:
         self.cfg = cfg
         self.expected_hz = expected_hz if expected_hz and expected_hz > 0 else None
-        self.times: deque[float] = deque()  # accepted samples (autopilot clock, s)
-        self.dropped: deque[float] = deque()  # duplicates / reordered, at the stream's newest time
+        self.times: deque[float] = deque(maxlen=MAX_WINDOW_SAMPLES)  # accepted samples (autopilot s)
+        # duplicates / reordered, at the stream's newest time
+        self.dropped: deque[float] = deque(maxlen=MAX_WINDOW_SAMPLES)
         self.baseline_hz: float | None = None
         self.t_first: float | None = None
         self.slow = False  # flagged slow: cleared only at clear_rate_fraction (no flicker)

@@ -68,8 +68,9 @@ def format_summary(s: Mapping[str, Any]) -> str:
         lines.append("  invalid: " + "; ".join(f"{k} ×{v}" for k, v in top))
     rates = s.get("rates_hz") or {}
     if rates:
-        lines.append("  rates (Hz, mean / last window): " + ", ".join(
+        lines.append("  rates (Hz, mean / last window; ×N: too few or too close to rate): " + ", ".join(
             f"{k} {_fmt_rate(v.get('mean_hz'))}/{_fmt_rate(v.get('window_hz'))}"
+            if v.get("mean_hz") is not None or not v.get("count") else f"{k} ×{v.get('count')}"
             for k, v in sorted(rates.items())))
     src = s.get("source") or {}
     dec = src.get("decoder") if isinstance(src.get("decoder"), Mapping) else src
@@ -86,6 +87,15 @@ def format_summary(s: Mapping[str, Any]) -> str:
     est_keys = ("steps", "valid_steps", "segments", "duplicates", "reordered", "reboots",
                 "skipped_steps", "bad_values")
     lines.append("  estimator: " + ", ".join(f"{k} {est[k]}" for k in est_keys if k in est))
+    air = est.get("airspeed")  # (issue #17 item 10: a no-airspeed fallback gain ran beside the gain)
+    if isinstance(air, Mapping):
+        jump = air.get("max_switch_jump_mps")
+        st = air.get("status_steps") or {}
+        lines.append(
+            f"  airspeed: on the airspeed gain {air['time_on_airspeed_gain_s']:.1f} s, on the fallback "
+            f"{air['time_on_fallback_gain_s']:.1f} s, blending {air['time_blending_s']:.1f} s; switches "
+            f"{air['switches']}" + ("" if jump is None else f" (largest jump {jump:.2f} m/s)")
+            + "; steps by status: " + (", ".join(f"{k} {v}" for k, v in st.items()) or "none"))
     d = s.get("drops") or {}
     sink_drops = d.get("sinks") or {}
     lines.append(f"  drops: intake {d.get('intake_records', 0)} records"

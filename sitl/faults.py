@@ -22,6 +22,10 @@ the flight (the autopilot's clock before any reboot). ``--fault`` may be given s
                            (a link or autopilot that cannot keep the requested rates)
 ``garbage@T:D``            for D s every frame is garbled (random bytes, same length) and a
                            burst of random junk bytes (with MAVLink start markers) follows it
+``pitot@T[:D]``            the pitot fails at T: VFR_HUD's airspeed sticks at its value at T for
+                           D s (default 20; an iced or blocked pitot), then reads NaN to the end
+``no-airspeed@T``          no VFR_HUD at all from T on (``no-airspeed@0``: a flight without a
+                           pitot, as the paper flew)
 =========================  =========================================================================
 
 The injector sits between the stream scheduler and the byte sinks (UDP and the tlog, which
@@ -43,8 +47,10 @@ from sitl.sensors import Estimate, euler_to_quaternion
 
 FAULT_KINDS: tuple[str, ...] = (
     "link-drop", "stream-stop", "duplicate", "reorder", "reboot", "ekf-reset",
-    "rates-ignored", "throttle", "garbage",
+    "rates-ignored", "throttle", "garbage", "pitot", "no-airspeed",
 )  # fmt: skip
+DEFAULT_PITOT_STUCK_S = 20.0
+_VFR_HUD_ID = 74
 DEFAULT_REBOOT_OUTAGE_S = 3.0
 DEFAULT_EKF_JUMP = (30.0, 0.0, 5.0)  # north m, east m, yaw deg
 _EARTH_RADIUS_M = 6_371_000.0
@@ -85,6 +91,8 @@ class FaultSpec:
             return f"{k}@{self.start_s:g}:{self.duration_s:g}:{self.factor}"
         if k == "ekf-reset":
             return f"{k}@{self.start_s:g}:" + ",".join(f"{v:g}" for v in self.jump)
+        if k == "no-airspeed":
+            return f"{k}@{self.start_s:g}"
         return f"{k}@{self.start_s:g}:{self.duration_s:g}"
 
 
@@ -123,6 +131,17 @@ def parse_fault(spec: str, message_ids: dict[str, int] | None = None) -> FaultSp
         if d < 0:
             raise FaultError(f"outage must be >= 0 s in --fault {spec!r}")
         return FaultSpec(kind, start, d)
+    if kind == "pitot":
+        if len(args) > 1:
+            raise FaultError(f"pitot takes @T[:STUCK_S], got --fault {spec!r}")
+        d = _num(args[0], "stuck time", spec) if args else DEFAULT_PITOT_STUCK_S
+        if d < 0:
+            raise FaultError(f"stuck time must be >= 0 s in --fault {spec!r}")
+        return FaultSpec(kind, start, d)
+    if kind == "no-airspeed":
+        if args:
+            raise FaultError(f"no-airspeed takes @T only, got --fault {spec!r}")
+        return FaultSpec(kind, start, math.inf)
     if kind == "ekf-reset":
         if len(args) > 1:
             raise FaultError(f"ekf-reset takes @T[:DN,DE,DYAW_DEG], got --fault {spec!r}")
@@ -182,9 +201,10 @@ class FaultInjector:
         self._jump = (0.0, 0.0, 0.0)
         self._held: dict[int, bytes] = {}
         self._throttle_count: dict[int, int] = {}
+        self._pitot_stuck: float | None = None  # the airspeed a failed pitot sticks at
         self.counts: dict[str, int] = {
             "dropped": 0, "duplicated": 0, "reordered": 0, "throttled": 0, "garbled": 0,
-            "junk_bytes": 0, "reboots": 0, "ekf_resets": 0,
+            "junk_bytes": 0, "reboots": 0, "ekf_resets": 0, "airspeed_faulty": 0,
         }  # fmt: skip
 
     # ---------------------------------------------------------------- time and estimate
@@ -204,6 +224,13 @@ class FaultInjector:
                 self.counts["ekf_resets"] += 1
         if self._jump != (0.0, 0.0, 0.0):
             est = _shifted(est, self._jump)
+        for f in self.faults:
+            if f.kind == "pitot" and t_s >= f.start_s:
+                if self._pitot_stuck is None:
+                    self._pitot_stuck = est.airspeed_mps
+                est = replace(est, airspeed_mps=self._pitot_stuck if t_s < f.end_s else math.nan)
+                self.counts["airspeed_faulty"] += 1
+                break
         return time_boot_us - self._boot_offset_us, est
 
     # ---------------------------------------------------------------- frames
@@ -230,6 +257,9 @@ class FaultInjector:
             if self._ids.get(f.message) == msg_id:
                 self.counts["dropped"] += 1
                 return out
+        if msg_id == _VFR_HUD_ID and self._active("no-airspeed"):
+            self.counts["dropped"] += 1
+            return out
         if msg_id not in (_HEARTBEAT_ID, _COMMAND_ACK_ID):
             for f in self._active("throttle"):
                 n = self._throttle_count.get(msg_id, 0)
@@ -289,5 +319,7 @@ FAULT_HELP = (
     "duplicate@T:D; reorder@T:D; reboot@T[:OUTAGE_S] (boot time and sequence restart at 0, "
     "default outage 3 s); ekf-reset@T[:DN,DE,DYAW_DEG] (default 30,0,5); rates-ignored "
     "(SET_MESSAGE_INTERVAL acked but ignored); throttle@T:D:FACTOR (streams decimated); "
-    "garbage@T:D (frames garbled plus junk bytes)"
+    "garbage@T:D (frames garbled plus junk bytes); pitot@T[:STUCK_S] (airspeed stuck at its "
+    "value at T for STUCK_S s, default 20, then NaN); no-airspeed@T (no VFR_HUD from T on; "
+    "no-airspeed@0: a flight without a pitot)"
 )

@@ -306,7 +306,8 @@ def fly(
             # Its own stream (the seed's other streams are unchanged by adding faults).
             injector = FaultInjector(cfg.faults, np.random.default_rng([cfg.seed, 0xFA17]),
                                      message_ids())  # fmt: skip
-        out = MavlinkOut(cfg.home, af.actuators, epoch, sinks, faults=injector)
+        out = MavlinkOut(cfg.home, af.actuators, epoch, sinks, faults=injector,
+                         airspeed_trim_mps=tp.trim.airspeed_mps)
         if on_ready is not None:
             on_ready(udp.local_address if udp else None)
         summary = _loop(cfg, af, tp, veh, ap, wind, sensors, out, truth, udp, path, stop)

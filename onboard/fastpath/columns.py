@@ -172,6 +172,8 @@ def decode_columns(
         plan = _Plan(view, buf, starts, ends, mids, dec, _HOT)
     finally:
         del view  # (the reader resizes buf later: no export may outlive this call)
+    if plan.no_target:  # the vehicle is not known yet: the per-record paths find it, then retry
+        return pos, last_ts, None, pos + 1
     if plan.n_take < COLUMN_MIN:  # not clean near pos: the per-record paths take what was framed
         return pos, last_ts, None, int(ends[-1]) + 1
     end, ts, batch = plan.commit(dec, counts, last_ts)
@@ -370,8 +372,27 @@ class _Plan:
             tracker = dec._seq.get((s >> 8, s & 0xFF))
             if tracker is not None and not (
                 int(seqs[0]) == (tracker.last + 1) & 0xFF and not tracker.missing and not tracker.streak
+                and tracker.pending < 0
             ):
                 n_take = min(n_take, int(rows[0]))
+        # one vehicle (decode.Decoder.source): only the locked target's frames go as columns
+        src = dec.source
+        if src is not None and src.target is None and n_take > 0:
+            # no sender yet: the first record's, as the per-record path takes it (SourceFilter.stream)
+            lay = FAST.get(int(mids[0]))
+            if mids[0] != 0 and lay is not None and lay.convert is not None:
+                src.stream((int(self.sysid[0]), int(self.compid[0])))
+        self.no_target = src is not None and src.target is None
+        if self.no_target:
+            n_take = 0  # (a HEARTBEAT, a message outside FAST or another system first: record by record)
+        elif src is not None and src.target is not None:
+            foreign = np.flatnonzero(sender != (src.target[0] << 8 | src.target[1]))
+            if foreign.size:
+                n_take = min(n_take, int(foreign[0]))
+            if not src.locked:  # (a provisional target: a HEARTBEAT may lock it, record by record)
+                hb = np.flatnonzero(mids == 0)
+                if hb.size:
+                    n_take = min(n_take, int(hb[0]))
         self.n_take = n_take
         self.dec_last_boot = dict(dec._last_boot_us)
 

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from onboard.alignment import Stream, StreamAlignment
-from onboard.estimator_types import Counters, EstimatorConfig, Measured
+from onboard.estimator_types import Counters, EstimatorConfig, Measured, mark_airspeed
 from onboard.fastpath.columns import (
     K_ACTUATORS,
     K_ATTITUDE,
@@ -36,7 +36,7 @@ from onboard.fastpath.columns import (
     StreamColumns,
 )
 from onboard.fastpath.rows import step_rows
-from onboard.filter import WindFilter
+from onboard.filter import FilterPair, WindFilter
 from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, VfrHud
 from onboard.rows import EstimateRow
 from onboard.stream_health import StreamHealth
@@ -58,6 +58,10 @@ class Estimator(Protocol):
     _next_k: int | None
     _deferred: Deferred | None
     _colview: ColumnView | None
+    _pair: FilterPair | None
+    _va_step: bool
+    _want: int
+    _air_status: str
 
     def feed(self, item: Received) -> list[EstimateRow]: ...
 
@@ -94,12 +98,15 @@ class Deferred:
     filter step deferred): it returns the invalid row, or None for a deferred valid step, whose
     row :meth:`run` appends to ``done``; the deferred rows come out in the order of the Nones."""
 
-    __slots__ = ("_measure", "align", "done", "n", "parametric", "times", "uy", "xyz")
+    __slots__ = ("_est", "_measure", "align", "done", "n", "na_done", "na_out", "pair", "parametric",
+                 "status", "times", "uy", "va_step", "want", "xyz")  # fmt: skip
 
     def __init__(self, est: Estimator) -> None:
+        self._est = est
         self._measure = est._measure
         self.align = est.align
         self.parametric = est._parametric
+        self.pair = est._pair
         self.done: list[EstimateRow] = []
         self._clear()
 
@@ -108,6 +115,13 @@ class Deferred:
         self.uy: list[float] = []
         self.times: list[float] = []  # boot time of each step (s)
         self.xyz: list[float] = []
+        # with a FilterPair: per step, whether the airspeed filter steps, the source wanted and
+        # the airspeed status; the no-airspeed filter's outputs of the first na_done steps
+        self.va_step: list[bool] = []
+        self.want: list[int] = []
+        self.status: list[str] = []
+        self.na_done = 0
+        self.na_out: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
 
     def step(self, t: float) -> EstimateRow | None:
         m = self._measure(t)
@@ -119,7 +133,28 @@ class Deferred:
         self.times.append(t)
         self.xyz += (x_m, y_m, z_m)
         self.n += 1
+        if self.pair is not None:
+            est = self._est
+            self.va_step.append(est._va_step)
+            self.want.append(est._want)
+            self.status.append(est._air_status)
         return None
+
+    def _uy(self) -> NDArray[np.float64]:
+        return np.fromiter(self.uy, np.float64, len(self.uy)).reshape(self.n, -1)
+
+    def run_na(self, pair: FilterPair) -> None:
+        """The no-airspeed filter's deferred steps only (its wind is read: the airspeed check),
+        the airspeed filter's left deferred (its step_many blocks as without the fallback)."""
+        if self.na_done < self.n:
+            w = len(self.uy) // self.n
+            new = self.uy[self.na_done * w :]
+            part = np.fromiter(new, np.float64, len(new)).reshape(-1, w)[:, : pair.n_uy_na]
+            mn, cn = pair.na.step_many(np.ascontiguousarray(part))
+            pair.na_steps += part.shape[0]
+            pair.last_na = (mn[-1], cn[-1])
+            self.na_out.append((mn, cn))
+            self.na_done = self.n
 
     def run(self, filt: WindFilter) -> None:
         """The filter steps deferred so far, at once: their rows onto ``done``. (Their row
@@ -127,13 +162,26 @@ class Deferred:
         ColumnBatch holds no reboot, and its first stream sample sets the origin.)"""
         if not self.n:
             return
-        uy = np.fromiter(self.uy, np.float64, len(self.uy)).reshape(self.n, -1)
+        uy = self._uy()
         xyz = np.fromiter(self.xyz, np.float64, len(self.xyz)).reshape(self.n, 3)
-        means, covs = filt.step_many(uy)
+        pair = self.pair
+        srcs: list[int] = []
+        if pair is None:
+            means, covs = filt.step_many(uy)
+        else:
+            self.run_na(pair)
+            na = self.na_out[0] if len(self.na_out) == 1 else (
+                np.concatenate([m for m, _ in self.na_out]), np.concatenate([c for _, c in self.na_out]))
+            means, covs, srcs = pair.step_many(uy, self.va_step, self.want, na)
         offset, origin = self.align.offset_s, self.align.t_origin_s or 0.0
         run_times = [t + offset - origin for t in self.times]  # StreamAlignment.run_time
         t_usec = [round(t * 1e6) for t in self.times]
-        self.done += step_rows(run_times, means, covs, self.parametric, xyz, t_usec)
+        rows = step_rows(run_times, means, covs, self.parametric, xyz, t_usec)
+        if pair is not None:
+            for row, src, st in zip(rows, srcs, self.status, strict=True):
+                if src or st != "ok":
+                    mark_airspeed(row, st, src)
+        self.done += rows
         self._clear()
 
 
@@ -286,6 +334,10 @@ def _columns_ok(est: Estimator, batch: ColumnBatch) -> bool:
     if any(isinstance(it.record, _COLUMN_TYPES) for it in batch.extra):
         return False
     al = est.align
+    if al.clock_suspect is not None:  # (a sample held off its clock: record by record)
+        return False
+    max_gap_s = est.cfg.max_gap_s
+    max_gap_us = max_gap_s * 1e6
     cols = batch.cols
     for kind, key in ((K_ATTITUDE, "attitude"), (K_POSITION, "position"), (K_ACTUATORS, "actuators"),
                       (K_RATES, "rates")):  # fmt: skip
@@ -296,6 +348,10 @@ def _columns_ok(est: Estimator, batch: ColumnBatch) -> bool:
         if last is not None and int(t[0]) * 1e-6 <= last:
             return False
         if t.size > 1 and bool((np.diff(t) <= 0).any()):
+            return False
+        # a jump ahead of more than max_gap_s: the per-record path's one-clock check (alignment.off_clock)
+        if (last is not None and int(t[0]) * 1e-6 - last > max_gap_s) or (
+                t.size > 1 and bool((np.diff(t) > max_gap_us).any())):  # fmt: skip
             return False
     act = cols[K_ACTUATORS]
     if act.t_us.size:

@@ -45,6 +45,10 @@ Counters (``Decoder.counters``, all ints):
 ``signed_no_key``       signed frames accepted without checking (no key given)
 ``bad_signature``       signed frames rejected (wrong signature or replayed timestamp)
 ``unsigned_rejected``   unsigned frames rejected because a key is set and unsigned is not allowed
+``other_sender``        verified frames of a sender that is not the target vehicle (not returned;
+                        per sender in :attr:`Decoder.senders`; verification.SourceFilter)
+``out_of_sequence``     frames whose sequence number fits neither their sender's sequence nor a
+                        loss (a forged or second stream under the same ids; verification.SeqTracker)
 ``truncated``           a candidate frame left incomplete at :meth:`Decoder.close` (0 or 1
                         per close)
 
@@ -89,8 +93,8 @@ from onboard.mavlink.limits import (
     WRAP32_US,
     Reject,
 )
-from onboard.mavlink.verification import SeqTracker, SignatureCheck, track_seq
-from onboard.records import ActuatorOutputs, Received, positional_maker
+from onboard.mavlink.verification import SeqTracker, SignatureCheck, SourceFilter, track_seq
+from onboard.records import ActuatorOutputs, Heartbeat, Received, positional_maker
 
 __all__ = [
     "COUNTER_KEYS", "MAGIC_V1", "MAGIC_V2", "MAX_ANGLE_RAD", "MAX_PITCH_RAD", "MAX_POS_M", "MAX_RATE_RADPS",
@@ -118,6 +122,8 @@ COUNTER_KEYS: tuple[str, ...] = (
     "bad_signature",
     "unsigned_rejected",
     "truncated",
+    "other_sender",
+    "out_of_sequence",
 )
 
 _make_received = positional_maker(Received)
@@ -127,6 +133,7 @@ _FAST = FAST  # (conversion.FAST: the messages of feed_frame_at and feed_tlog)
 _MSG_NAMES = MSG_NAMES
 _FAST_FIELDS = {i: RULES[i].fields for i in _FAST if i in RULES}
 _SeqTracker = SeqTracker
+_HEARTBEAT = 0  # (MAVLINK_MSG_ID_HEARTBEAT)
 _Reject = Reject
 
 
@@ -137,11 +144,18 @@ class Decoder:
     accepted unchecked and counted (``signed_no_key``); with one, their signature and
     timestamp are checked, and unsigned frames are accepted only if ``accept_unsigned``.
 
+    ``source``: the vehicle whose records are returned (:class:`SourceFilter`: the configured
+    or first fixed-wing autopilot); the frames of every other sender are counted, not returned.
+    None (the default of a bare decoder): every sender's records. The runtime's readers (tlog,
+    live links) always pass one.
+
     Never raises on any input bytes. State is per instance; one decoder per link.
     """
 
-    def __init__(self, *, signing_key: bytes | None = None, accept_unsigned: bool = True) -> None:
+    def __init__(self, *, signing_key: bytes | None = None, accept_unsigned: bool = True,
+                 source: SourceFilter | None = None) -> None:  # fmt: skip
         self._signing = SignatureCheck(signing_key, accept_unsigned)
+        self.source = source
         self._key = signing_key  # (the fast paths are for links without a key)
         self._buf = bytearray()
         self._buf_start = 0  # stream offset of self._buf[0]
@@ -161,6 +175,11 @@ class Decoder:
     def counters(self) -> dict[str, int]:
         """A copy of the counters (keys: :data:`COUNTER_KEYS`)."""
         return dict(self._counters)
+
+    @property
+    def senders(self) -> dict[str, object]:
+        """The target vehicle and the frames and records of every other sender."""
+        return {} if self.source is None else self.source.as_dict()
 
     @property
     def msg_counts(self) -> dict[str, int]:
@@ -445,11 +464,17 @@ class Decoder:
         key = (sysid, compid)
         tracker = self._seq.get(key)
         if (tracker is not None and seq == (tracker.last + 1) & 0xFF and not tracker.missing
-                and not tracker.streak):  # fmt: skip
+                and not tracker.streak and tracker.pending < 0):  # fmt: skip
             tracker.last = seq  # the next number, nothing pending (as track_seq, in line)
         else:
             track_seq(self._seq, key, seq, c)
         convert = lay.convert
+        src = self.source
+        if src is not None and (key != src.target or not src.locked):  # another sender, or no lock yet
+            if src.locked or (lay.msgid != _HEARTBEAT and convert is not None and not src.stream(key)):
+                src.other(key, convert is not None)
+                c["other_sender"] += 1
+                return
         if convert is None:
             c["unsupported_type"] += 1
             return
@@ -466,6 +491,11 @@ class Decoder:
                     _note(times, name, recv if recv is not None else t * 1e-6)  # type: ignore[operator]
                 return
             record = convert((sysid, compid, *fields) if lay.sender else fields)
+            if (src is not None and not src.locked and type(record) is Heartbeat
+                    and not src.heartbeat(key, record.mav_type, record.autopilot)):  # fmt: skip
+                src.other(key, True)
+                c["other_sender"] += 1
+                return
         except Reject as r:
             c[r.kind] += 1
             return

@@ -58,40 +58,63 @@ class SignatureCheck:
 class SeqTracker:
     """Sequence accounting for one sender (sysid, compid).
 
-    A forward gap of g (1..127) counts g ``lost`` and remembers the missing numbers; one
-    of those arriving later is ``reordered`` and no longer lost; any other number at most
-    127 behind the newest is a ``duplicate``. Three such "behind" frames in a row mean the
-    sender restarted its numbering (reboot, new link): the three are un-counted, the
-    tracker restarts there, and ``seq_reset`` is counted.
+    The rule (issue #17 item 9): a forward gap of g <= ``CONFIRM`` (8) frames is g ``lost`` at
+    once. A number that jumps further ahead (g 9..127) is not believed alone: it is held
+    (``pending``) and the next frame decides. If that one goes on
+    ahead of it (1..127), the sender's numbering did jump: g ``lost`` (plus any lost between
+    the two), and the missing numbers are remembered. If it goes on from the
+    old numbering instead (the next number, a missing one, a duplicate) or fits neither, the
+    held frame was ``out_of_sequence`` (a forged or second stream under the same ids: not a
+    loss). So a spoofed stream interleaving with the real one counts out_of_sequence, never
+    lost; a real loss is counted one frame later. A missing number arriving later is
+    ``reordered`` and no longer lost; any other number at most 127 behind the newest is a
+    ``duplicate``. Three such "behind" frames in a row mean the sender restarted its numbering
+    (reboot, new link): the three are un-counted, the tracker restarts there, and
+    ``seq_reset`` is counted. Limits: a burst of 128 or more lost frames cannot be told from
+    a restart by the numbers (8 bits) alone; it counts as a restart or duplicates, not as lost.
 
     The common case, the next number with nothing pending, is ``seq == (last + 1) & 0xFF and
-    not missing and not streak``: callers on a hot path test it in line and only set ``last``.
+    not missing and not streak and pending < 0``: callers on a hot path test it in line and only
+    set ``last``.
     """
 
-    __slots__ = ("last", "missing", "streak")
+    __slots__ = ("last", "missing", "pending", "streak")
     _RESYNC_AFTER = 3
+    CONFIRM = 8  # a forward gap up to this many frames is lost at once; a longer one is held
 
     def __init__(self, seq: int) -> None:
         self.last = seq
         self.missing: set[int] = set()
         self.streak: list[dict[str, int]] = []
+        self.pending = -1  # a number that jumped ahead, held until the next frame (-1: none)
 
     def _restart(self, seq: int) -> None:
         self.last = seq
         self.missing = set()
         self.streak = []
+        self.pending = -1
 
     def update(self, seq: int) -> dict[str, int]:
         """Take the number ``seq``; return the counter changes it makes."""
+        out: dict[str, int] = {}
+        held = self.pending
+        if held >= 0:
+            self.pending = -1
+            ahead = (seq - held) % 256
+            if 1 <= ahead < 128:  # it goes on ahead of the held number: the jump was real
+                lost = self._advance(held) + self._advance(seq)
+                return {"lost": lost} if lost else {}
+            out["out_of_sequence"] = 1
         gap = (seq - self.last - 1) % 256  # frames missing between the newest and this one
+        if gap == 0:
+            self._advance(seq)
+            return out
+        if gap <= self.CONFIRM:  # a short gap: lost at once (a reordered frame then fills it)
+            out["lost"] = out.get("lost", 0) + self._advance(seq)
+            return out
         if gap < 128:
-            self.streak = []
-            self.last = seq
-            if gap:
-                self.missing.update((seq - 1 - k) % 256 for k in range(gap))
-            if self.missing:
-                self.missing = {m for m in self.missing if 0 < (seq - m) % 256 < 128}
-            return {"lost": gap} if gap else {}
+            self.pending = seq
+            return out
         if seq in self.missing:
             self.missing.discard(seq)
             delta = {"reordered": 1, "lost": -1}
@@ -99,13 +122,29 @@ class SeqTracker:
             delta = {"duplicate": 1}
         self.streak.append(delta)
         if len(self.streak) < self._RESYNC_AFTER:
-            return delta
+            for kind, v in delta.items():
+                out[kind] = out.get(kind, 0) + v
+            return out
         undo: dict[str, int] = {"seq_reset": 1}
         for d in self.streak[:-1]:
             for kind, v in d.items():
                 undo[kind] = undo.get(kind, 0) - v
         self._restart(seq)
+        for kind, v in out.items():
+            undo[kind] = undo.get(kind, 0) + v
         return undo
+
+    def _advance(self, seq: int) -> int:
+        """``seq`` is the sender's newest number: the gap to it is lost (returned), its
+        missing numbers remembered (for reordering) while within 127."""
+        gap = (seq - self.last - 1) % 256
+        self.streak = []
+        self.last = seq
+        if gap:
+            self.missing.update((seq - 1 - k) % 256 for k in range(gap))
+        if self.missing:
+            self.missing = {m for m in self.missing if 0 < (seq - m) % 256 < 128}
+        return gap
 
 
 def track_seq(trackers: dict[tuple[int, int], SeqTracker], key: tuple[int, int], seq: int,
@@ -115,8 +154,79 @@ def track_seq(trackers: dict[tuple[int, int], SeqTracker], key: tuple[int, int],
     if tracker is None:
         trackers[key] = SeqTracker(seq)
         return
-    if seq == (tracker.last + 1) & 0xFF and not tracker.missing and not tracker.streak:
+    if (seq == (tracker.last + 1) & 0xFF and not tracker.missing and not tracker.streak
+            and tracker.pending < 0):  # fmt: skip
         tracker.last = seq  # the next number, nothing pending: what update() does, no counts
         return
     for kind, delta in tracker.update(seq).items():
         counters[kind] += delta
+
+
+#: MAV_TYPEs of a fixed-wing airframe (fixed wing, the VTOL variants): the autopilot to lock onto.
+FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})
+MAV_AUTOPILOT_INVALID = 8
+
+
+class SourceFilter:
+    """One vehicle (issue #17 item 1): the (sysid, compid) whose records are used; every other
+    sender's frames are counted (:attr:`others`) and dropped before alignment.
+
+    The target is configured (``sysid`` and ``compid``: locked from the start; ``sysid`` alone:
+    the first autopilot of that system) or found: the first HEARTBEAT of a fixed-wing or VTOL
+    autopilot component (MAV_TYPE in :data:`FIXED_WING_TYPES`, autopilot not
+    MAV_AUTOPILOT_INVALID) locks onto its sender. Until then, the records of one provisional
+    sender pass: the first (allowed) sender of a record other than HEARTBEAT or of a HEARTBEAT of
+    an autopilot of another type (a log of one quadrotor: its rows say "not in fixed-wing
+    flight"); a fixed-wing autopilot's HEARTBEAT then takes over. A log without any HEARTBEAT
+    is so still read. A GCS (autopilot invalid) never becomes the target.
+    """
+
+    __slots__ = ("_want_compid", "_want_sysid", "locked", "others", "target")
+
+    def __init__(self, sysid: int | None = None, compid: int | None = None) -> None:
+        self._want_sysid, self._want_compid = sysid, compid
+        self.locked = sysid is not None and compid is not None
+        self.target: tuple[int, int] | None = (sysid, compid) if self.locked else None  # type: ignore[assignment]
+        self.others: dict[tuple[int, int], list[int]] = {}  # sender: [frames, records]
+
+    def allowed(self, key: tuple[int, int]) -> bool:
+        """Whether ``key`` may become the target (the configured sysid / compid)."""
+        return ((self._want_sysid is None or key[0] == self._want_sysid)
+                and (self._want_compid is None or key[1] == self._want_compid))  # fmt: skip
+
+    def heartbeat(self, key: tuple[int, int], mav_type: int, autopilot: int) -> bool:
+        """A HEARTBEAT from ``key`` before the lock: locks when it qualifies; True if it passes."""
+        if not self.allowed(key) or autopilot == MAV_AUTOPILOT_INVALID:
+            return False
+        if mav_type in FIXED_WING_TYPES or self._want_sysid is not None:  # (a named system: any type)
+            self.target, self.locked = key, True
+            return True
+        if self.target is None:
+            self.target = key  # provisional (a log of one quadrotor: its rows say why they are invalid)
+        return key == self.target
+
+    def stream(self, key: tuple[int, int]) -> bool:
+        """A record other than HEARTBEAT from ``key`` before the lock: True if it passes."""
+        if self.target is None and self.allowed(key):
+            self.target = key  # provisional
+        return key == self.target
+
+    def other(self, key: tuple[int, int], record: bool) -> None:
+        """Count a frame of a sender that is not the target (``record``: it is of a message the
+        runtime uses)."""
+        c = self.others.get(key)
+        if c is None:
+            self.others[key] = c = [0, 0]
+        c[0] += 1
+        if record:
+            c[1] += 1
+
+    def as_dict(self) -> dict[str, object]:
+        """The summary's ``senders``: the target and the frames and records of every other."""
+        t = self.target
+        return {
+            "target": None if t is None else f"{t[0]}:{t[1]}",
+            "locked": self.locked,
+            "others": {f"{s}:{c}": {"frames": v[0], "records": v[1]}
+                       for (s, c), v in sorted(self.others.items())},
+        }

@@ -7,19 +7,19 @@ equality can be checked to 1e-9 and beyond. Invalid rows keep ``valid=0``, the r
 ``nan`` in the wind and variance fields (chosen over empty fields: every column parses as a
 float). The covariance is not in the CSV (use the JSON-lines sink).
 
-Each row is flushed as it is written (line-buffered file plus an explicit flush; optional
-``fsync``), so a killed process loses at most the row being written.
+Each row (a replay: each burst of rows) is one write of whole lines, unbuffered (optional
+``fsync``), so a killed process loses at most the row being written and a full disk leaves
+the file ending at the last whole row (issue #17 item 6).
 """
 
 from __future__ import annotations
 
-import csv
 import os
 from collections.abc import Sequence
 from typing import TextIO
 
 from onboard.rows import EstimateRow
-from onboard.sinks.base import flush_stream, fmt_float, open_text_destination
+from onboard.sinks.base import LineOutput, OutputWriteError, fmt_float
 
 CSV_HEADER: tuple[str, ...] = (
     "time_s", "valid", "wind_n", "wind_e", "wind_d", "var_n", "var_e", "var_d", "reason",
@@ -59,47 +59,42 @@ def csv_line(row: EstimateRow) -> str:
 
 
 class CsvSink:
-    """Writes rows to a path, an open text stream, or stdout (``None`` / ``"-"``)."""
+    """Writes rows to a path, an open text stream, or stdout (``None`` / ``"-"``). Lines are
+    written whole (:class:`~onboard.sinks.base.LineOutput`): a failed write leaves a file
+    ending at the last whole row. An output whose header cannot be written is
+    :class:`~onboard.sinks.base.OutputWriteError` (exit 6)."""
 
     def __init__(
         self, dest: str | os.PathLike[str] | TextIO | None = None, *, fsync: bool = False
     ) -> None:
-        self._stream, self._owned = open_text_destination(dest)
-        self._fsync = fsync
-        self._writer = csv.writer(self._stream, lineterminator="\n")
-        # A line-buffered stream (the files this sink opens) is flushed by the row's newline
-        # already; any other one, or with fsync, is flushed here after every row.
-        self._flush_each = fsync or getattr(self._stream, "line_buffering", False) is not True
+        self._out = LineOutput(dest, fsync=fsync)
         self._closed = False
         self.rows_written = 0
-        self._writer.writerow(CSV_HEADER)
-        flush_stream(self._stream, self._fsync)
+        try:
+            self._out.write(",".join(CSV_HEADER) + "\n")
+        except OSError as exc:
+            self._out.close()
+            raise OutputWriteError(f"cannot write output {self._out.name}: {exc.strerror}") from None
 
     def write(self, row: EstimateRow) -> None:
         if self._closed:
             raise ValueError("CsvSink is closed")
-        self._stream.write(csv_line(row))  # (a line-buffered file writes it out at its newline)
-        if self._flush_each:
-            flush_stream(self._stream, self._fsync)
+        self._out.write(csv_line(row))
         self.rows_written += 1
 
     def write_many(self, rows: Sequence[EstimateRow]) -> None:
-        """write() of each row, in one write (and flush) of their lines: rows a replay has
-        computed together are out together, none is held back."""
+        """write() of each row, in one write of their lines: rows a replay has computed
+        together are out together, none is held back."""
         if self._closed:
             raise ValueError("CsvSink is closed")
-        self._stream.write("".join(map(csv_line, rows)))
-        if self._flush_each:
-            flush_stream(self._stream, self._fsync)
+        self._out.write("".join(map(csv_line, rows)))
         self.rows_written += len(rows)
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        flush_stream(self._stream, self._fsync)
-        if self._owned:
-            self._stream.close()
+        self._out.close()
 
     def __enter__(self) -> CsvSink:
         return self

@@ -16,7 +16,10 @@ vert_accuracy     sqrt(var_d) (m/s): 1-σ of the vertical estimate
 var_horiz         NaN: the definition's "variability of wind in XY, 1-STD estimated from a
 var_vert          1 Hz lowpassed wind estimate" (turbulence), which the filter does not
                   estimate; NaN is the definition's "unknown"
-wind_alt          ``row.alt_msl_m`` (m, MSL), NaN when unknown
+wind_alt          ``row.alt_msl_m`` (m, AMSL), NaN when unknown: on a live link the estimator
+                  sets it from GLOBAL_POSITION_INT.alt (mm) through the local frame's
+                  z (Estimator.amsl_of_z0_m); a replay leaves it NaN (there
+                  GLOBAL_POSITION_INT is counted only, never built, for speed)
 ================  =========================================================================
 
 For a nominal filter (``row.parametric`` False) the variances are 0 ("not computed"), so the
@@ -34,8 +37,10 @@ The signing timestamp follows the wall clock (a receiver refuses a new stream mo
 minute behind its own clock) and increases by at least one tick per frame.
 
 Transport: plain non-blocking UDP datagrams to ``udpout:HOST:PORT`` (default
-``udpout:127.0.0.1:14550``, loopback). A send that would block (OS buffer full) or fails
-transiently is dropped and counted in ``dropped``; the sink never blocks the filter.
+``udpout:127.0.0.1:14550``, loopback), from a socket connected to that destination: bound to
+the local address the route to it uses (loopback for a loopback destination), never the
+wildcard, receiving nothing from anyone else (and never read). A send that would block (OS
+buffer full) or fails transiently is dropped and counted in ``dropped``; the sink never blocks the filter.
 """
 
 from __future__ import annotations
@@ -141,6 +146,17 @@ class MavlinkWindCovSink:
                                 signing_time_s=clock())
         self._addr = addr
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            # connect(): the socket is bound to the local address the route to the destination
+            # uses (127.0.0.1 for a loopback destination), never the wildcard, and the kernel
+            # delivers it datagrams from the destination only; it is never read. (A sendto on
+            # an unbound socket bound it to 0.0.0.0, reachable by anyone: issue #17 item 4.)
+            self._sock.connect(addr)
+        except OSError as exc:
+            self._sock.close()
+            raise ConnectionError_(f"cannot open the WIND_COV socket to {host}:{port}: "
+                                   f"{exc.strerror or exc}") from None
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)  # (the kernel's minimum)
         self._sock.setblocking(False)
         self.sysid = sysid
         self.compid = compid
@@ -164,7 +180,7 @@ class MavlinkWindCovSink:
             return
         frame = self.frame(row)
         try:
-            self._sock.sendto(frame, self._addr)
+            self._sock.sendto(frame, self._addr)  # (= send: the socket is connected to _addr)
             self.sent += 1
         except BlockingIOError:
             self.dropped += 1

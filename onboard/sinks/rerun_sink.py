@@ -49,7 +49,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
 
-from onboard.errors import ConfigError, ConnectionError_
+from onboard.errors import ConfigError, ConnectionError_, missing_dependency
 from onboard.rows import EstimateRow
 
 if TYPE_CHECKING:  # (rerun is imported only when a sink is created)
@@ -59,13 +59,14 @@ APPLICATION_ID = "windgpc"
 DEFAULT_VIEWER_PORT = 9876
 _COMPONENTS = ("n", "e", "d")
 _COLORS = {"n": (31, 119, 180), "e": (44, 160, 44), "d": (214, 39, 40)}
+_WIND_SERIES = tuple(f"wind/{c}{s}" for c in _COMPONENTS for s in ("", "_plus2sigma", "_minus2sigma"))
 
 
 def _import_rerun() -> ModuleType:
     try:
         import rerun as rr
-    except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ConfigError("the rerun sink needs rerun-sdk: pip install 'windgpc[rerun]'") from exc
+    except ImportError:
+        raise missing_dependency("rerun-sdk", "rerun", "the rerun sink") from None
     return rr
 
 
@@ -124,6 +125,7 @@ class RerunSink:
         self._arrow_period_s = float(arrow_period_s)
         self._last_arrow_t = -math.inf
         self._last_reason = ""
+        self._series_drawn = False  # a wind value logged since the last Clear
         self.uri = ""
         self._closed = False
         self.description = description
@@ -222,6 +224,15 @@ class RerunSink:
                 rec.log(f"wind/{c}", rr.Scalars(mean))
                 rec.log(f"wind/{c}_plus2sigma", rr.Scalars(mean + two_sigma))
                 rec.log(f"wind/{c}_minus2sigma", rr.Scalars(mean - two_sigma))
+            self._series_drawn = True
+        elif self._series_drawn:
+            # The first invalid row after valid ones: a Clear of each wind series (rerun draws
+            # a cleared stretch of a time series as a gap; the static styles stay), so an
+            # invalid stretch (a turn, an outage) is not drawn as a straight line of estimates.
+            clear = rr.Clear(recursive=False)
+            for path in _WIND_SERIES:
+                rec.log(path, clear)
+            self._series_drawn = False
         if row.position_ned_m is not None:
             pos = [float(v) for v in row.position_ned_m]
             rec.log("track/position", rr.Points3D([pos], radii=[0.5]))
@@ -248,8 +259,9 @@ class RerunSink:
 def read_rrd_entity_counts(path: str | os.PathLike[str]) -> dict[str, int]:
     """Rows per entity path (no leading ``/``) of the first recording in an ``.rrd`` file.
 
-    Counts temporal rows only (static rows such as styles and view coordinates, and rerun's
-    ``__properties``, are left out). Uses ``rerun.chunk.RrdReader`` (``rerun.dataframe`` is
+    Counts temporal data rows only (static rows such as styles and view coordinates, rerun's
+    ``__properties``, and the ``Clear`` rows that break the wind series at invalid stretches
+    are left out). Uses ``rerun.chunk.RrdReader`` (``rerun.dataframe`` is
     gone in 0.41).
     """
     _import_rerun()
@@ -265,5 +277,10 @@ def read_rrd_entity_counts(path: str | os.PathLike[str]) -> dict[str, int]:
         entity = chunk.entity_path.lstrip("/")
         if entity.startswith("__"):
             continue
-        counts[entity] = counts.get(entity, 0) + chunk.num_rows
+        n = chunk.num_rows
+        rb = chunk.to_record_batch()
+        if "Clear:is_recursive" in rb.schema.names:
+            n -= len(rb) - rb.column("Clear:is_recursive").null_count
+        if n:
+            counts[entity] = counts.get(entity, 0) + n
     return counts

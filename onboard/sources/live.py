@@ -9,7 +9,11 @@ URLs (``--connect``):
                                        autopilot's HEARTBEAT came from (a ``udpin`` link
                                        cannot send before it has heard a peer)
 ``udpout:HOST:PORT``                   send to HOST:PORT, starting with a HEARTBEAT so the
-                                       autopilot learns our address; receive on the same socket
+                                       autopilot learns our address; receive on the same socket,
+                                       bound to the local address that routes to HOST
+                                       (127.0.0.1 for a loopback peer, never the wildcard);
+                                       datagrams from any other address are counted
+                                       (``foreign_datagrams``) and dropped
 ``tcp:HOST:PORT``                      connect (e.g. a MAVLink router or SITL's TCP port)
 ``/dev/ttyACM0``, ``/dev/ttyAMA0:921600``, serial device, 8N1 raw, default 921600 baud
 ``serial:/dev/ttyS1:57600``            (PX4 TELEM2's default); read with ``add_reader``
@@ -18,8 +22,10 @@ URLs (``--connect``):
 ====================================  =====================================================
 
 On every link, the companion computer (our ``sysid``/``compid``, default 1/191) sends a
-HEARTBEAT at 1 Hz. When the autopilot is discovered (the first HEARTBEAT whose
-``autopilot`` is not MAV_AUTOPILOT_INVALID), the streams the filter needs are requested
+HEARTBEAT at 1 Hz. When the autopilot is discovered (the decoder's target vehicle,
+:class:`~onboard.mavlink.verification.SourceFilter`: ``target`` (sysid, compid) or the first
+HEARTBEAT of a fixed-wing or VTOL autopilot; every other sender's frames are counted in
+``senders`` and never delivered), the streams the filter needs are requested, from it only,
 with MAV_CMD_SET_MESSAGE_INTERVAL: ATTITUDE (50 Hz or more), LOCAL_POSITION_NED (30 Hz),
 SERVO_OUTPUT_RAW (10 Hz), HEARTBEAT (1 Hz). ``check_after_s`` later, each requested stream
 arriving at less than half its rate is requested again (``max_request_rounds`` in all);
@@ -47,6 +53,7 @@ from typing import Any
 from onboard.errors import ConfigError, ConnectionError_
 from onboard.mavlink.decode import Decoder
 from onboard.mavlink.encode import Encoder
+from onboard.mavlink.verification import SourceFilter
 from onboard.rates import RateMeter
 from onboard.record_kinds import record_kind
 from onboard.records import CommandAck, Heartbeat, Received
@@ -162,12 +169,17 @@ class MavlinkLink:
         no_data_warning_s: float = 5.0,
         rate_window_s: float = 5.0,
         log: Log = _stderr,
+        target: tuple[int | None, int | None] = (None, None),
+        signing_key: bytes | None = None,
     ) -> None:
+        """``target``: the autopilot's (sysid, compid), None for "the first fixed-wing autopilot"
+        (verification.SourceFilter); ``signing_key``: only frames signed with it are taken."""
         self.url = url
         self.description = str(url)
         self.streams = streams
         self.request_streams = request_streams
-        self.decoder = Decoder()
+        self.decoder = Decoder(source=SourceFilter(*target), signing_key=signing_key,
+                               accept_unsigned=signing_key is None)
         self.encoder = Encoder(sysid=sysid, compid=compid)
         self.sysid, self.compid = sysid, compid
         self.heartbeat_period_s = heartbeat_period_s
@@ -241,6 +253,9 @@ class MavlinkLink:
 
     def _on_heartbeat(self, hb: Heartbeat, peer: Any) -> None:
         if self.target is not None or hb.autopilot == MAV_AUTOPILOT_INVALID:
+            return
+        src = self.decoder.source  # (the decoder returns only the vehicle's heartbeats)
+        if src is not None and not (src.locked and src.target == (hb.sysid, hb.compid)):
             return
         if (hb.sysid, hb.compid) == (self.sysid, self.compid):
             return
@@ -317,6 +332,7 @@ class MavlinkLink:
             "bytes_in": self.bytes_in,
             "decoder": self.decoder.counters,
             "msg_counts": self.decoder.msg_counts,
+            "senders": self.decoder.senders,
             "requests": {s.name: {"rate_hz": s.rate_hz, "sent": self.requests_sent[s.name]}
                          for s in self.streams} if self.request_streams else {},
             "request_acks": dict(self.acks),
@@ -354,10 +370,15 @@ class _UdpLink(MavlinkLink):
         self.transport: asyncio.DatagramTransport | None = None
         self.peer: Any = None
         self.icmp_errors = 0
+        self.foreign_datagrams = 0  # udpout: datagrams from another address than the peer (dropped)
+        self._peer_only = False
 
     def _on_datagram(self, data: bytes, addr: Any) -> None:
         if self.peer is None:
             self.peer = addr
+        elif self._peer_only and tuple(addr[:2]) != tuple(self.peer[:2]):
+            self.foreign_datagrams += 1
+            return
         self._on_bytes(data, addr)
 
     def _set_peer(self, peer: Any) -> None:
@@ -406,6 +427,7 @@ class _UdpLink(MavlinkLink):
         s["local_address"] = None if self.local_address is None else \
             f"{self.local_address[0]}:{self.local_address[1]}"
         s["icmp_errors"] = self.icmp_errors
+        s["foreign_datagrams"] = self.foreign_datagrams
         return s
 
 
@@ -427,6 +449,17 @@ class UdpOutLink(_UdpLink):
     async def _open_transport(self) -> None:
         sock = self._socket(self.url.host, self.url.port, bind=False)
         self.peer = self._target_addr
+        self._peer_only = True  # replies only from the peer we send to (others counted, dropped)
+        try:
+            # bound to the local address that routes to the peer (127.0.0.1 for a loopback
+            # peer), never the wildcard: the address a connected probe socket gets
+            with socket.socket(sock.family, socket.SOCK_DGRAM) as probe:
+                probe.connect(self.peer)
+                local = probe.getsockname()[0]
+            sock.bind((local, 0))
+        except OSError as exc:
+            sock.close()
+            raise ConnectionError_(f"cannot reach {self.description}: {exc.strerror}") from None
         try:
             sock.sendto(self.encoder.heartbeat(now_unix_s=time.time()), self.peer)
             self.sent["heartbeat"] += 1

@@ -16,6 +16,14 @@ What MAVSDK does not hand over: the sequence numbers (each frame gets the next n
 its sender, so the decoder's ``lost``/``duplicate``/``reordered`` counters stay 0 on this
 path and say nothing about the link) and frames with a bad CRC (dropped inside MAVSDK).
 
+Agreement with a replay (issue #17, measured on loopback with sitl's 40 s light-turbulence
+flight and its tlog): the rows of ``run --via mavsdk`` equal those of a replay of the same
+samples, 0 validity mismatches and at most 2.3e-16 m/s. A replay of the whole tlog differs
+only when the link joined late: the filter then starts at the first sample it got (here 7 s
+into the flight: 30 rows "no data yet" / "settling" where the replay is valid, 0.60 m/s
+median and 2.5 m/s max over the first 10 s, under 0.08 m/s after 20 s), the start-up
+transient of any link that joins a flight in progress, not something MAVSDK drops.
+
 Threads: MAVSDK calls back on its own thread; the callback converts and puts the frame
 into a bounded ``queue.Queue`` (a full queue drops and counts: MAVSDK's own subscription
 queues are unbounded, this one is not) and wakes the event loop, which drains it into the
@@ -43,7 +51,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as _mav
 
-from onboard.errors import ConnectionError_
+from onboard.errors import ConnectionError_, missing_dependency
 from onboard.mavlink.decode import SUPPORTED_MESSAGES
 from onboard.sources.live import LinkUrl, MavlinkLink, StreamRequest, parse_link_url
 
@@ -129,7 +137,7 @@ class MavsdkLink(MavlinkLink):
             import mavsdk
             from mavsdk import Configuration, Mavsdk
         except ImportError:
-            raise ConnectionError_("--via mavsdk needs MAVSDK: pip install 'windgpc[mavsdk]'") from None
+            raise missing_dependency("mavsdk", "mavsdk", "--via mavsdk") from None
         self._loop = asyncio.get_running_loop()
         self._route_mavsdk_log(mavsdk)
         self._repack = _Repacker()

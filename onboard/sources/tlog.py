@@ -37,6 +37,7 @@ from onboard.mavlink.framing import (
     frame_crc_ok,
     frame_length,
 )
+from onboard.mavlink.verification import SourceFilter
 from onboard.records import Received, ReplayBatch
 
 _TS_LEN = TS_LEN  # the receive time: big-endian uint64, µs since the Unix epoch (framing.TS)
@@ -62,25 +63,45 @@ class TlogReader:
     (see :mod:`onboard.mavlink.decode`) plus ``tlog_*`` ones; ``msg_counts`` the verified
     frames by message name. Both are complete once iteration has finished."""
 
-    def __init__(self, path: str | os.PathLike[str], *, chunk_size: int = _CHUNK) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], *, chunk_size: int = _CHUNK,
+        target: tuple[int | None, int | None] | None = (None, None),
+        signing_key: bytes | None = None,
+    ) -> None:  # fmt: skip
+        """``target``: (sysid, compid) of the vehicle to read, None for "find it" (the first
+        fixed-wing autopilot: verification.SourceFilter); ``target=None``: every sender's
+        records (no filter). ``signing_key``: only frames signed with it are read."""
         self.path = Path(path)
         self._chunk_size = max(int(chunk_size), 64)
         _check_file(self.path)
-        self._decoder = Decoder()
+        self._target = target
+        self._signing_key = signing_key
+        self._decoder = self._new_decoder()
         self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
         if not self._has_a_frame():
             raise LogError(f"{self.path}: not a MAVLink telemetry log (no valid MAVLink frame in it)")
+
+    def _new_decoder(self) -> Decoder:
+        t = self._target
+        source = None if t is None else SourceFilter(*t)
+        key = self._signing_key
+        return Decoder(source=source, signing_key=key, accept_unsigned=key is None)
 
     @property
     def counters(self) -> dict[str, int]:
         return {**self._decoder.counters, **self._tlog}
 
     @property
+    def senders(self) -> dict[str, object]:
+        """The vehicle read and the frames and records of every other sender (Decoder.senders)."""
+        return self._decoder.senders
+
+    @property
     def msg_counts(self) -> dict[str, int]:
         return self._decoder.msg_counts
 
     def __iter__(self) -> Iterator[Received]:
-        self._decoder = Decoder()
+        self._decoder = self._new_decoder()
         self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
         for batch in self._batches(self._decoder, self._tlog, _ITER_BATCH):
             assert isinstance(batch, list)
@@ -99,7 +120,7 @@ class TlogReader:
         clean stretches of the log come as :class:`~onboard.fastpath.columns.ColumnBatch`
         instead (``records()`` gives their items), each with its own skipped count and rate times.
         """
-        self._decoder = decoder = Decoder()
+        self._decoder = decoder = self._new_decoder()
         self._tlog = dict.fromkeys(TLOG_COUNTER_KEYS, 0)
         names = {n: i for i, n in MSG_NAMES.items()}
         decoder.count_only = frozenset(names[k] for k in count_only if k in names)
@@ -166,8 +187,8 @@ class TlogReader:
                             back_off = _COLUMNS_BACK_OFF if cb is not None else back_off * 2
                             retry_columns = retry + base + (0 if cb is not None else back_off)
                             if cb is not None:
-                                if out:
-                                    yield out
+                                if out or decoder.rate_times or decoder.skipped_records:
+                                    yield out  # (the records before it, and their rate times)
                                     out = []
                                 yield cb
                                 continue

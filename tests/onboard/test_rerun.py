@@ -13,6 +13,7 @@ valid rows with a position at least 2 s apart).
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import subprocess
 import sys
@@ -86,7 +87,13 @@ def test_replay_rerun_file_reads_back(tmp_path: Path, nominal_gain_path: Path, g
         if x.valid and x.time_s - last_t >= ARROW_PERIOD_S:
             arrows.append(x)
             last_t = x.time_s
-    expected = {f"wind/{c}{s}": len(valid) for c in "ned" for s in ("", "_plus2sigma", "_minus2sigma")}
+    # The gaps (issue #17 item 12; attack: rerun drew a straight line across invalid
+    # stretches, 0 Clear rows): a Clear of each wind series at the first invalid row after
+    # valid ones, so the plot breaks there.
+    clears = [x.time_s for prev, x in itertools.pairwise(ref) if prev.valid and not x.valid]
+    assert clears  # the turn
+    expected = {f"wind/{c}{s}": len(valid) + len(clears)
+                for c in "ned" for s in ("", "_plus2sigma", "_minus2sigma")}
     expected |= {"validity": len(ref), "validity/reason": len(transitions),
                  "track/position": len(with_pos), "track/wind": len(arrows)}
     assert {k: len(v) for k, v in ents.items()} == expected
@@ -94,6 +101,11 @@ def test_replay_rerun_file_reads_back(tmp_path: Path, nominal_gain_path: Path, g
     # Times and values: validity for every row, the mean wind and ±2σ of the valid rows.
     assert [e["time_ns"] for e in ents["validity"]] == [_ns(float(c["time_s"])) for c in csv_rows]
     assert [e["Scalars:scalars"][0] for e in ents["validity"]] == [float(c["valid"]) for c in csv_rows]
+    for path in expected:
+        if path.startswith("wind/"):
+            cleared = [e["time_ns"] for e in ents[path] if "Clear:is_recursive" in e]
+            assert cleared == [_ns(t) for t in clears], path
+            ents[path] = [e for e in ents[path] if "Clear:is_recursive" not in e]
     for i, c in enumerate("ned"):
         mean = [e["Scalars:scalars"][0] for e in ents[f"wind/{c}"]]
         assert [e["time_ns"] for e in ents[f"wind/{c}"]] == [_ns(x.time_s) for x in valid]

@@ -146,3 +146,15 @@ def test_accepted_many_equals_accepted_one_by_one(expected_hz: float | None) -> 
             va, vb = getattr(one, a), getattr(many, a)
             assert (list(va) == list(vb)) if hasattr(va, "popleft") else va == vb, a
     assert one.baseline_hz is not None and one.t_first == ts[0]
+
+
+def test_window_is_bounded_and_default_clear_level_unchanged() -> None:
+    """Issue #17 items 7-8: the window deque is capped (maxlen), whatever the clock; the default
+    clear level is (1 + 0.5) / 2 = 0.75, today's fixed value."""
+    from onboard.stream_health import MAX_WINDOW_SAMPLES
+
+    h = StreamHealth(CFG)
+    for _ in range(MAX_WINDOW_SAMPLES + 100):
+        h.accepted(1.0, 0.0)  # a frozen clock: every sample inside the window
+    assert len(h.times) == MAX_WINDOW_SAMPLES
+    assert CFG.clear_rate_fraction == 0.75

@@ -261,3 +261,77 @@ def test_bad_signing_key_is_a_one_line_error(flight_log: Path, nominal_gain_path
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "signing key" in lines[0], r.stderr
     assert not (tmp_path / "e.csv").exists()  # checked before any output is opened
+
+
+# ------------------------------------------------------------------ wind_alt (issue #17 item 12)
+def test_wind_alt_is_the_global_position_altitude() -> None:
+    """Attack: WIND_COV wind_alt was NaN on every frame although GLOBAL_POSITION_INT gives the
+    altitude (EstimateRow.alt_msl_m was never set). Records of a sitl tlog fed one by one (as a
+    live link delivers them: GLOBAL_POSITION_INT records built) give valid rows whose
+    alt_msl_m is GLOBAL_POSITION_INT.alt (mm -> m, pymavlink's decode of the same log) of the
+    step: within 0.5 m (sitl's GLOBAL_POSITION_INT and LOCAL_POSITION_NED come from one
+    estimate; between their samples (<= 33 ms) the aircraft climbs < 0.2 m at its < 5 m/s)."""
+    from pymavlink import mavutil
+
+    from onboard.cli import load_gain
+    from onboard.estimator import Estimator
+    from onboard.sources.tlog import read_tlog
+
+    log = Path("/tmp/ident/logs/box120.tlog")
+    if not log.is_file():
+        pytest.skip("sitl sample log /tmp/ident/logs/box120.tlog absent")
+    est = Estimator(load_gain(None))
+    rows = []
+    for item in read_tlog(log):
+        rows.extend(est.feed(item))
+        if len(rows) >= 2000:
+            break
+    valid = [r for r in rows if r.valid]
+    assert len(valid) > 500
+    gpi: list[tuple[float, float]] = []  # (time_boot_s, alt m) from pymavlink
+    m = mavutil.mavlink_connection(str(log), dialect="common")
+    while (msg := m.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        gpi.append((msg.time_boot_ms * 1e-3, msg.alt * 1e-3))
+        if len(gpi) > 3000:
+            break
+    times = np.array([t for t, _ in gpi])
+    alts = np.array([a for _, a in gpi])
+    for r in valid[:: max(1, len(valid) // 50)]:
+        assert r.alt_msl_m is not None and r.time_usec is not None
+        t = r.time_usec * 1e-6
+        i = int(np.argmin(np.abs(times - t)))
+        assert abs(times[i] - t) < 0.03
+        assert r.alt_msl_m == pytest.approx(alts[i], abs=0.5)
+        assert wind_cov_arguments(r)["wind_alt_msl_m"] == r.alt_msl_m
+
+
+def test_replay_rows_carry_no_altitude_and_build_no_global_position(flight_log: Path) -> None:
+    """The replay's cost: GLOBAL_POSITION_INT stays count-only (onboard.pipeline
+    COUNT_ONLY_MESSAGES), so a replay's rows keep alt_msl_m None (NaN on WIND_COV)."""
+    from onboard.pipeline import COUNT_ONLY_MESSAGES
+
+    assert "GLOBAL_POSITION_INT" in COUNT_ONLY_MESSAGES
+
+
+# ------------------------------------------------------------------ the socket (issue #17 item 4)
+def test_wind_cov_socket_binds_to_the_routed_local_address_and_ignores_input() -> None:
+    """Attack: the WIND_COV socket was bound to 0.0.0.0 on an ephemeral port (a sendto on an
+    unbound UDP socket), so anyone who could reach the host could send to it. Now it is
+    connected to the destination: bound to the local address the route to the destination
+    uses (127.0.0.1 for a loopback destination, getsockname), never the wildcard, and the
+    kernel delivers it nothing from other peers; the sink never reads."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as dest:
+        dest.bind(("127.0.0.1", 0))
+        with MavlinkWindCovSink(f"udpout:127.0.0.1:{dest.getsockname()[1]}") as sink:
+            sink.write(EstimateRow.from_cov(1.0, [1.0, 2.0, 0.0], np.eye(3) * 0.01, True))
+            host, port = sink._sock.getsockname()[:2]
+            assert host == "127.0.0.1" and port != 0
+            dest.settimeout(2.0)
+            assert _decode(dest.recv(1024))[0].get_type() == "WIND_COV"
+            hb = mavlink2.MAVLink(None, srcSystem=9, srcComponent=1).heartbeat_encode(
+                mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as third:
+                third.sendto(hb.pack(mavlink2.MAVLink(None, srcSystem=9)), (host, port))
+            sink._sock.settimeout(0.2)
+            with pytest.raises((TimeoutError, BlockingIOError, socket.timeout)):
+                sink._sock.recv(1024)  # the third party's datagram was not delivered

@@ -224,3 +224,108 @@ def test_log_without_a_fixed_wing_flight_warns_and_every_row_says_why(tmp_path: 
     rows = [ln.split(",") for ln in out.read_text().splitlines()[1:]]
     assert rows and all(x[1] == "0" for x in rows)
     assert sum(x[8].startswith("vehicle is not in fixed-wing flight") for x in rows) >= len(rows) - 1
+
+
+# ------------------------------------------------------- issue #17 item 5: trusted gain files (exit 3)
+def _gain_members(src: Path = NOMINAL) -> dict[str, np.ndarray]:
+    with np.load(src, allow_pickle=False) as npz:
+        return {k: npz[k] for k in npz.files}
+
+
+def _save(dst: Path, members: dict[str, np.ndarray]) -> Path:
+    with dst.open("wb") as fh:
+        np.savez_compressed(fh, **members)
+    return dst
+
+
+def _resummed(dst: Path, edit: dict[str, object]) -> Path:
+    """The shipped nominal gain with a metadata edit and both checksums recomputed (an
+    attacker who knows the format but not a signing key)."""
+    from onboard.gain_file import CHECKSUM_KEY, meta_checksum
+
+    m = _gain_members()
+    doc = json.loads(m[META_KEY].tobytes().decode())
+    doc.update(edit)
+    m[META_KEY] = np.frombuffer(json.dumps(doc).encode(), dtype=np.uint8)
+    m[CHECKSUM_KEY] = np.frombuffer(meta_checksum(m[META_KEY].tobytes()).encode(), dtype=np.uint8)
+    return _save(dst, m)
+
+
+def test_metadata_edit_exit_3(tmp_path: Path, tlog: Path) -> None:
+    """Attack: rate 50 -> 10 Hz in meta_json only gave exit 0 and valid rows 14.2 m/s wrong."""
+    bad = _rewrite_gain(tmp_path / "rate.npz", meta={"rate_hz": 10.0})
+    r = onboard("replay", str(tlog), "--gain", str(bad), "--out", str(tmp_path / "o.csv"))
+    assert r.returncode == 3 and "bad checksum" in one_line_error(r)
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("factor", [1.03, 1.5])
+def test_unstable_phi_exit_3(tmp_path: Path, tlog: Path, factor: float) -> None:
+    """Attack: Phi x 1.03 written with write_gain_file gave exit 0 and rows up to 1.9e42 m/s;
+    x 1.5 exit 1. The shipped nominal gain's spectral radius is 0.99378 (numpy eigvals), so
+    x factor gives 0.99378 factor: 1.0236, 1.4907."""
+    import dataclasses
+
+    from onboard.gain_file import read_gain_file
+
+    g = read_gain_file(NOMINAL)
+    rho = float(max(abs(np.linalg.eigvals(g.Phi))))
+    bad = tmp_path / "unstable.npz"
+    write_gain_file(bad, dataclasses.replace(g, Phi=g.Phi * factor))
+    r = onboard("replay", str(tlog), "--gain", str(bad), "--out", str(tmp_path / "o.csv"))
+    line = one_line_error(r)
+    assert r.returncode == 3 and "Phi is unstable" in line and f"{rho * factor:.4f}" in line
+
+
+def test_huge_npy_header_exit_3(tmp_path: Path, tlog: Path) -> None:
+    """Attack: an .npy header declaring 8 TB ((10**6, 10**6) <f8) gave MemoryError, exit 1."""
+    import io
+    import zipfile
+
+    bad = tmp_path / "huge.npz"
+    hdr = io.BytesIO()
+    np.lib.format.write_array_header_2_0(hdr, {"descr": "<f8", "fortran_order": False,
+                                               "shape": (10**6, 10**6)})
+    with zipfile.ZipFile(NOMINAL) as src, zipfile.ZipFile(bad, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            data = hdr.getvalue() if info.filename == "Phi.npy" else src.read(info)
+            dst.writestr(info.filename, data)
+    r = onboard("replay", str(tlog), "--gain", str(bad))
+    assert r.returncode == 3 and "header declares shape (1000000, 1000000)" in one_line_error(r)
+
+
+def test_nested_metadata_and_empty_actuator_map_exit_3(tmp_path: Path, tlog: Path) -> None:
+    """Attacks: deeply nested metadata gave RecursionError, an empty actuator map KeyError."""
+    deep = _resummed(tmp_path / "deep.npz", {"extra": json.loads("[" * 900 + "]" * 900)})
+    r = onboard("replay", str(tlog), "--gain", str(deep))
+    assert r.returncode == 3 and "nests deeper than" in one_line_error(r)
+    empty = _resummed(tmp_path / "empty.npz", {"actuator_mapping": {}})
+    r = onboard("replay", str(tlog), "--gain", str(empty))
+    assert r.returncode == 3 and "actuator_mapping" in one_line_error(r)
+
+
+def test_gain_max_mb_exit_3(tmp_path: Path, tlog: Path) -> None:
+    """The cap is read from the zip directory: the nominal gain is ~13 kB uncompressed."""
+    r = onboard("replay", str(tlog), "--gain", str(NOMINAL), "--gain-max-mb", "0.001")
+    assert r.returncode == 3 and "too large" in one_line_error(r)
+
+
+def test_gain_key_refuses_unsigned_and_accepts_signed(tmp_path: Path, tlog: Path) -> None:
+    from onboard.gain_file import read_gain_file
+
+    key = tmp_path / "gain.key"
+    key.write_bytes(bytes(range(32)))
+    r = onboard("replay", str(tlog), "--gain", str(NOMINAL), "--gain-key", str(key))
+    assert r.returncode == 3 and "not signed" in one_line_error(r)
+    signed = tmp_path / "signed.npz"
+    write_gain_file(signed, read_gain_file(NOMINAL), sign_key=bytes(range(32)))
+    ok = onboard("replay", str(tlog), "--gain", str(signed), "--gain-key", str(key),
+                 "--out", str(tmp_path / "ok.csv"))
+    assert ok.returncode == 0, ok.stderr
+    other = tmp_path / "other.key"
+    other.write_text("ab" * 32)
+    r = onboard("replay", str(tlog), "--gain", str(signed), "--gain-key", str(other))
+    assert r.returncode == 3 and "bad signature" in one_line_error(r)
+    (tmp_path / "short.key").write_bytes(b"x")
+    r = onboard("replay", str(tlog), "--gain", str(signed), "--gain-key", str(tmp_path / "short.key"))
+    assert r.returncode == 2 and "32 raw bytes" in one_line_error(r)
