@@ -12,11 +12,17 @@ which actuator stream is used, and VFR_HUD's airspeed with the boot time it stan
 One clock (issue #17 item 2): a sample off its stream's clock (back by more than
 ``reboot_jump_s``, or ahead by more than ``max_gap_s``) is not believed alone
 (:meth:`StreamAlignment.off_clock`): it is held as a suspect and dropped (the estimator counts
-it in ``bad_values``); a second sample off the clock the same way and near it (within
-``max_gap_s``: another stream, or the same stream going on from it) confirms it: a reboot
-(back) or a link gap (ahead: later samples near the new time are taken at once). A sample of
-the suspect's stream on its old clock refutes it. So a single ATTITUDE a day ahead or 10 s
-back moves nothing, and a real reboot (all streams back together) costs one sample.
+it in ``bad_values``). It is confirmed only by the evidence of another stream: a sample of a
+different stream (attitude, position, actuators, rates) off the clock the same way, near it
+(boot time within ``max_gap_s``) and within ``CONFIRM_WINDOW_S`` (2 s) of receive time; or,
+for a clock going back, a SYSTEM_TIME whose time_boot_ms went back by more than
+``reboot_jump_s`` within that window (live links: a replay only counts SYSTEM_TIME). Then it is a
+reboot (back) or a link gap (ahead: later samples near the new time are taken at once). More
+samples of the suspect's own stream confirm nothing (they are dropped too, the first suspect
+kept); a sample of that stream on its old clock refutes it. So ATTITUDE frames a day ahead or
+10 s back, one or several, move nothing, and a real reboot (all streams back together) costs
+the samples of one stream until another stream's first. Without receive times (ULog) the
+boot-time window alone applies.
 
 What the estimator does with a reboot's outage (invalid rows, wind states carried or not) and
 with a gap (skipped steps) is its own (onboard.estimator); which samples make a step invalid
@@ -30,9 +36,18 @@ import math
 from onboard.records import ActuatorOutputs, VfrHud
 from onboard.stream_health import HealthConfig, StreamHealth
 
+#: Receive-time window (s) within which another stream's (or SYSTEM_TIME's) evidence confirms
+#: a sample off the clock (off_clock).
+CONFIRM_WINDOW_S = 2.0
+
 #: The streams the filter steps on (each has a StreamHealth), and the body-rate stream.
 STEP_STREAMS = ("attitude", "position", "actuators")
 STREAMS = (*STEP_STREAMS, "rates")
+
+
+def _near(a: float | None, b: float | None) -> bool:
+    """Receive times within CONFIRM_WINDOW_S (either unknown: True, the boot-time window decides)."""
+    return a is None or b is None or abs(a - b) <= CONFIRM_WINDOW_S
 
 
 class Stream:
@@ -63,9 +78,11 @@ class StreamAlignment:
         self.act_key: tuple[str, int] | None = None
         self.airspeed: float | None = None
         self.airspeed_boot_s: float | None = None  # boot time of the newest sample at its arrival
-        # off_clock: (stream, time, back) of a sample off its stream's clock, held (dropped)
-        self.clock_suspect: tuple[str, float, bool] | None = None
+        # off_clock: (stream, time, back, receive time) of a sample off its stream's clock, held
+        self.clock_suspect: tuple[str, float, bool, float | None] | None = None
         self._jumped_to: float | None = None  # the time of the latest confirmed jump ahead
+        self._systime: float | None = None  # SYSTEM_TIME's newest boot time
+        self._systime_back: tuple[float | None, float] | None = None  # (receive, boot time) of one gone back
 
     def take(self, key: str, stream: Stream, rec: object, t: float, recv_s: float | None) -> None:
         """A new sample of ``stream`` (time ``t`` after its newest): its period EMA, its health,
@@ -90,19 +107,33 @@ class StreamAlignment:
             health.dropped_at(stream.last_t)
         return (1, 0) if t == stream.last_t else (0, 1)
 
-    def off_clock(self, key: str, t: float, back: bool, window_s: float) -> bool:
-        """A sample of stream ``key`` at ``t``, off its stream's clock (``back``: behind by more
-        than reboot_jump_s, else ahead by more than max_gap_s). True: confirmed (a reboot or a
-        gap: take it); False: held as the suspect, to be dropped (see the module docstring)."""
+    def off_clock(self, key: str, t: float, back: bool, window_s: float, recv_s: float | None = None) -> bool:
+        """A sample of stream ``key`` at ``t`` (received at ``recv_s``), off its stream's clock
+        (``back``: behind by more than reboot_jump_s, else ahead by more than max_gap_s). True:
+        confirmed (a reboot or a gap: take it); False: held as the suspect, to be dropped (see
+        the module docstring)."""
         if not back and self._jumped_to is not None and abs(t - self._jumped_to) <= window_s:
             return True  # (near a confirmed jump ahead: the other streams following it)
+        st = self._systime_back
+        if back and st is not None and abs(t - st[1]) <= window_s and _near(recv_s, st[0]):
+            self.clock_suspect = self._systime_back = None  # (SYSTEM_TIME went back too)
+            return True
         s = self.clock_suspect
-        if s is not None and s[2] == back and abs(t - s[1]) <= window_s and (s[0] != key or t > s[1]):
+        if s is not None and s[2] == back and abs(t - s[1]) <= window_s and _near(recv_s, s[3]):
+            if s[0] == key:
+                return False  # (its own stream again: no evidence; the first suspect kept)
             self.clock_suspect = None
             self._jumped_to = None if back else t
             return True
-        self.clock_suspect = (key, t, back)
+        self.clock_suspect = (key, t, back, recv_s)
         return False
+
+    def note_system_time(self, t: float, recv_s: float | None, reboot_jump_s: float) -> None:
+        """SYSTEM_TIME's boot time ``t``: one gone back by more than ``reboot_jump_s`` is
+        evidence of a reboot for off_clock (within CONFIRM_WINDOW_S of receive time)."""
+        if self._systime is not None and self._systime - t > reboot_jump_s:
+            self._systime_back = (recv_s, t)
+        self._systime = t
 
     def note_vfr_hud(self, rec: VfrHud) -> None:
         """VFR_HUD has no time field: it is as new as the newest timed sample seen with it."""

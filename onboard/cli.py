@@ -311,9 +311,9 @@ def input_trust(cfg: OnboardConfig) -> tuple[tuple[int | None, int | None], byte
     i = cfg.input
     key = None
     if i.require_signing_key:
-        from onboard.sinks.mavlink_sink import load_signing_key
+        from onboard.keys import load_key
 
-        key = load_signing_key(i.require_signing_key)
+        key = load_key(i.require_signing_key, "input signing key")
     return (i.target_sysid or None, i.target_compid or None), key
 
 

@@ -59,6 +59,7 @@ from onboard.records import (
     Heartbeat,
     PositionNed,
     Received,
+    SystemTime,
     VehicleStatus,
     VfrHud,
 )
@@ -152,6 +153,9 @@ class Estimator:
             if isinstance(rec, AttitudeQuaternion):
                 self.gate.check_quat_reset(rec)
                 return []
+            if isinstance(rec, SystemTime):  # (evidence of a reboot: alignment.off_clock)
+                al.note_system_time(rec.time_boot_us * 1e-6, item.recv_time_s, self.cfg.reboot_jump_s)
+                return []
             if isinstance(rec, GlobalPosition):
                 pos = self._pos.sample
                 if isinstance(pos, PositionNed) and math.isfinite(off := rec.alt_msl_m + pos.z_m):
@@ -172,8 +176,8 @@ class Estimator:
         last_t = stream.last_t
         if last_t is not None and t <= last_t:
             if last_t - t > self.cfg.reboot_jump_s:
-                if not al.off_clock(key, t, True, self.cfg.max_gap_s):  # one clock: a lone sample
-                    self.counters.bad_values += 1                       # is dropped (alignment)
+                if not al.off_clock(key, t, True, self.cfg.max_gap_s, item.recv_time_s):  # one clock:
+                    self.counters.bad_values += 1  # a lone sample is dropped (alignment)
                     return []
                 self._reboot(item.recv_time_s)
                 last_t = None
@@ -183,7 +187,7 @@ class Estimator:
                 self.counters.reordered += reord
                 return []
         elif last_t is not None and t - last_t > self.cfg.max_gap_s and not al.off_clock(
-                key, t, False, self.cfg.max_gap_s):  # fmt: skip
+                key, t, False, self.cfg.max_gap_s, item.recv_time_s):  # fmt: skip
             self.counters.bad_values += 1
             return []
         elif al.clock_suspect is not None and al.clock_suspect[0] == key:

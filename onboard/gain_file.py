@@ -68,7 +68,6 @@ import hmac
 import json
 import math
 import os
-import re
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -78,7 +77,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from onboard.errors import ConfigError, GainFileError
+from onboard.errors import GainFileError
 from onboard.gain_format import (
     ARRAY_NAMES,
     CHECKSUM_KEY,
@@ -104,6 +103,7 @@ from onboard.gain_format import (
     _stability_problem,
     _warn,
 )
+from onboard.keys import KEY_BYTES, load_key
 
 __all__ = [
     "ARRAY_NAMES", "CHECKSUM_KEY", "DEFAULT_MAX_MB", "FLOAT_ARRAYS", "INT_ARRAYS", "KEY_BYTES",
@@ -116,8 +116,6 @@ __all__ = [
 
 
 _CHECKSUM_PREFIX = b"windgpc gain file v2\0"
-KEY_BYTES = 32
-_HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
 
 N_WIND = 3  # wind components per gPC coefficient (track-frame x, y, z)
 
@@ -353,26 +351,9 @@ def gain_signature(key: bytes, checksum_hex: str) -> str:
 
 
 def load_gain_key(spec: str) -> bytes:
-    """A gain signing key: a file holding 32 raw bytes or 64 hex digits (surrounding
-    whitespace ignored), or 64 hex digits given directly (the WIND_COV key formats).
-    ConfigError (one line, exit 2) otherwise."""
-    text = spec.strip()
-    if _HEX64.match(text):
-        return bytes.fromhex(text)
-    p = Path(text).expanduser()
-    try:
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"gain key {text!r}: neither 64 hex digits nor an existing file") from None
-    except OSError as exc:
-        raise ConfigError(f"gain key file {p}: cannot read: {exc.strerror or exc}") from None
-    if len(data) == KEY_BYTES:
-        return data
-    stripped = data.strip().decode("ascii", errors="replace")
-    if _HEX64.match(stripped):
-        return bytes.fromhex(stripped)
-    raise ConfigError(f"gain key file {p}: expected {KEY_BYTES} raw bytes or 64 hex digits, "
-                      f"got {len(data)} bytes")
+    """A gain signing key (onboard.keys.load_key: 64 hex digits, or a file of 32 raw bytes
+    or 64 hex digits; the WIND_COV key formats). ConfigError (one line, exit 2) otherwise."""
+    return load_key(spec, "gain key")
 
 
 def write_gain_file(

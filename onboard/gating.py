@@ -71,8 +71,12 @@ class ValidityGate:
             self.vehicle_ok = bool(rec.fixed_wing) and not bool(rec.in_transition)
 
     def _note_ekf_reset(self, reason: str) -> None:
+        """Note an EKF reset for the next step. Several seen before one step (a position and a
+        yaw reset in one datagram) are all kept: "EKF reset: position jumped 30.0 m; yaw
+        jumped 5.0 deg" (the last one used to overwrite the first)."""
         self.counters.ekf_resets += 1
-        self.ekf_reset = reason
+        pending = self.ekf_reset
+        self.ekf_reset = reason if pending is None else f"{pending}; {reason.removeprefix('EKF reset: ')}"
 
     def check_quat_reset(self, rec: AttitudeQuaternion) -> None:
         c = rec.reset_counter

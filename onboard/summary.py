@@ -55,6 +55,27 @@ def _fmt_rate(v: float | int | None) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.1f}"
 
 
+#: Link-trust counters (issue #17 items 1, 3, 4, 9, 11) shown when non-zero: the decoder's, the
+#: udpout link's (source), the pipeline's (top level).
+_LINK_COUNTERS = ("out_of_sequence", "other_sender", "unsigned_rejected", "bad_signature")
+
+
+def _link_line(s: Mapping[str, Any], src: Mapping[str, Any], dec: object) -> str | None:
+    """"  other systems on the link: 2:1 (N frames), ...; <counter> <n>, ..." (None: nothing to
+    say: no other sender and every counter 0)."""
+    senders = src.get("senders") if isinstance(src, Mapping) else None
+    others = senders.get("others") if isinstance(senders, Mapping) else None
+    shown = [f"{k} ({v.get('frames', 0)} frames)" for k, v in (others or {}).items()]
+    counts = [(k, dec.get(k)) for k in _LINK_COUNTERS] if isinstance(dec, Mapping) else []
+    counts += [("foreign_datagrams", src.get("foreign_datagrams")),
+               ("link_outage_rows", s.get("link_outage_rows"))]
+    nonzero = [f"{k} {v}" for k, v in counts if isinstance(v, int) and v]
+    if not shown and not nonzero:
+        return None
+    return ("  other systems on the link: " + (", ".join(shown) or "none")
+            + ("; " + ", ".join(nonzero) if nonzero else ""))
+
+
 def format_summary(s: Mapping[str, Any]) -> str:
     """The end-of-run summary printed to stderr (a few lines)."""
     lines = [
@@ -79,6 +100,9 @@ def format_summary(s: Mapping[str, Any]) -> str:
         shown = [f"{k} {dec[k]}" for k in keys if k in dec]
         if shown:
             lines.append("  decoder: " + ", ".join(shown))
+    link = _link_line(s, src, dec)
+    if link:
+        lines.append(link)
     req = src.get("requests") if isinstance(src, Mapping) else None
     if req:
         lines.append("  requested: " + ", ".join(f"{k} {v['rate_hz']:g} Hz (sent {v['sent']})"

@@ -16,3 +16,15 @@ def real_data_dir() -> Path:
     if not REAL_DATA.is_dir():
         pytest.skip("../shared/data/real is absent (as in a user's clone)")
     return REAL_DATA
+
+
+@pytest.fixture(scope="session")
+def box120_tlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 120 s sitl tlog flown once per test session (box, seed 2, light turbulence, θ drawn
+    from Table 5): the flight of bench/replay_identity's box120.tlog. About 6 s to fly."""
+    from sitl.scenario import FlightConfig, fly
+
+    out = tmp_path_factory.mktemp("sitl") / "box120.tlog"
+    fly(FlightConfig(scenario="box", seed=2, duration_s=120.0, turbulence="light", params="sampled",
+                     tlog_path=str(out), truth_path=str(out.with_suffix(".csv"))))  # fmt: skip
+    return out

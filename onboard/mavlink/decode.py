@@ -37,6 +37,8 @@ Counters (``Decoder.counters``, all ints):
 ``epoch_time``          records rejected because their time field is a Unix time, not boot time
 ``not_updated``         HIGHRES_IMU frames whose gyro fields are flagged as not updated
 ``lost``                frames missing according to the per-(sysid, compid) sequence numbers
+                        (a silence of the sender resolves the 8-bit wraps of a flood, by its
+                        frame rate and the receive times: verification.SeqTracker)
 ``duplicate``           frames repeating the previous sequence number of their sender
 ``reordered``           frames arriving after a later one, filling a gap counted as lost
                         (``lost`` is decreased again: it counts frames never seen)
@@ -463,11 +465,19 @@ class Decoder:
         counts[name] = counts.get(name, 0) + 1
         key = (sysid, compid)
         tracker = self._seq.get(key)
-        if (tracker is not None and seq == (tracker.last + 1) & 0xFF and not tracker.missing
-                and not tracker.streak and tracker.pending < 0):  # fmt: skip
-            tracker.last = seq  # the next number, nothing pending (as track_seq, in line)
+        if (tracker is not None and seq == (tracker.seq + 1) & 0xFF and not tracker.missing
+                and not tracker.streak and tracker.pending < 0
+                and (recv is None or 0.0 <= (dt := recv - tracker.t) < tracker.quiet_s)):  # fmt: skip
+            tracker.seq = seq  # the next number, nothing pending, no silence: as SeqTracker.update
+            if recv is not None:  # (and its _timing), in line
+                tracker.t = recv
+                if dt > tracker.gap_win:
+                    tracker.gap_win = dt
+                tracker.countdown -= 1
+                if not tracker.countdown:
+                    tracker.refresh()
         else:
-            track_seq(self._seq, key, seq, c)
+            track_seq(self._seq, key, seq, c, recv)
         convert = lay.convert
         src = self.source
         if src is not None and (key != src.target or not src.locked):  # another sender, or no lock yet

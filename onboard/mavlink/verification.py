@@ -14,6 +14,7 @@ verified frame's values must satisfy by :mod:`onboard.mavlink.limits`. Here:
 from __future__ import annotations
 
 import hashlib
+import math
 
 
 class SignatureCheck:
@@ -70,42 +71,134 @@ class SeqTracker:
     ``reordered`` and no longer lost; any other number at most 127 behind the newest is a
     ``duplicate``. Three such "behind" frames in a row mean the sender restarted its numbering
     (reboot, new link): the three are un-counted, the tracker restarts there, and
-    ``seq_reset`` is counted. Limits: a burst of 128 or more lost frames cannot be told from
-    a restart by the numbers (8 bits) alone; it counts as a restart or duplicates, not as lost.
+    ``seq_reset`` is counted.
 
-    The common case, the next number with nothing pending, is ``seq == (last + 1) & 0xFF and
-    not missing and not streak and pending < 0``: callers on a hot path test it in line and only
-    set ``last``.
+    Floods (bursts of 256 or more lost frames): the 8-bit number wraps, so the numbers alone
+    see only d = (seq - expected) mod 256 of them. The receive time resolves the wraps. The
+    tracker keeps the sender's mean frame interval (``dt_ema``: each window of at least
+    ``REFRESH`` (50) frames and ``WINDOW_S`` (2 s) gives span / frames, silences included;
+    the windows are averaged, weight 0.3 for the newest), the longest interval of the last two
+    windows (``gap_hi``: a sender whose frames arrive in bursts, a tlog of a SITL for one, has
+    ordinary silences of a second) and the receive time of its newest frame (``t``). A frame
+    after a silence of dt s has
+
+        n = max(0, round((dt / dt_ema - 1 - d) / 256))
+
+    wraps: dt / dt_ema intervals mean dt / dt_ema - 1 frames sent in between, d + 256 n of them
+    lost. The guards: only once the interval is established (after the first window;
+    ``quiet_s`` is infinite before), only when dt >= ``quiet_s`` = max(``WRAP_SILENCE`` (129)
+    intervals, ``BURST_FACTOR`` (3) x gap_hi) (below 129 intervals, n is 0 for every d >= 0:
+    the rounding needs dt / dt_ema - 1 - d > 128), and never for a frame numbered below
+    ``RESTART_BELOW`` (8) (a sender numbers from 0 after a reboot: that stays a ``seq_reset``
+    or a short loss, as without times). Those d + 256 n frames are ``lost`` at once (a
+    silence that long is not a forged number). A silence, or a receive time going back,
+    starts a new window. Limits: the count is right while the interval's error times the
+    frames lost stays under 128 frames (5 % of 1 000 frames: 50); a sender that was silent
+    rather than lost (paused, its frames buffered and delivered late) reads as lost; 8 in
+    256 floods ending on a number below 8 count d only; the columnar tlog path
+    (onboard.fastpath.columns) sets ``last`` without times, which makes ``t`` unknown (the
+    next frame starts a new window), so a flood right after a columnar batch counts d only,
+    as before.
+
+    The common case, the next number with nothing pending, is ``seq == (seq_ + 1) & 0xFF and
+    not missing and not streak and pending < 0`` and, with a receive time ``recv``,
+    ``0 <= recv - t < quiet_s``: callers on a hot path test it in line and then only set
+    ``seq``, ``t`` and the interval (see onboard.mavlink.decode.Decoder._take).
     """
 
-    __slots__ = ("last", "missing", "pending", "streak")
+    __slots__ = ("countdown", "dt_ema", "gap_hi", "gap_prev", "gap_win", "missing", "n_win",
+                 "pending", "quiet_s", "seq", "streak", "t", "t_anchor")  # fmt: skip
     _RESYNC_AFTER = 3
     CONFIRM = 8  # a forward gap up to this many frames is lost at once; a longer one is held
+    REFRESH = 50  # frames between looks at the window (and at least the frames of one window)
+    WINDOW_S = 2.0  # the shortest window (s) of receive time for the mean frame interval
+    WRAP_SILENCE = 129  # intervals of silence below which no wrap can be hidden
+    BURST_FACTOR = 3.0  # a silence must be this many times the longest recent interval
+    RESTART_BELOW = 8  # a number below this after a silence may be a restart: no wraps
 
-    def __init__(self, seq: int) -> None:
-        self.last = seq
+    def __init__(self, seq: int, recv: float | None = None) -> None:
+        self.seq = seq  # the sender's newest number
         self.missing: set[int] = set()
         self.streak: list[dict[str, int]] = []
         self.pending = -1  # a number that jumped ahead, held until the next frame (-1: none)
+        self.t = math.nan if recv is None else recv  # receive time of the newest frame
+        self.t_anchor = self.t  # receive time of the window's first frame
+        self.n_win = 0  # frames of the window, REFRESH at a time
+        self.countdown = self.REFRESH  # frames until the window is looked at
+        self.gap_win = self.gap_prev = self.gap_hi = 0.0  # longest interval: window, previous
+        self.dt_ema = math.nan  # the sender's mean frame interval (s)
+        self.quiet_s = math.inf  # a silence this long may hide wraps (inf: not established)
+
+    @property
+    def last(self) -> int:
+        """The sender's newest number. Set from outside (the columnar path, without receive
+        times), ``t`` is unknown: the next frame starts a new window."""
+        return self.seq
+
+    @last.setter
+    def last(self, seq: int) -> None:
+        self.seq = seq
+        self.t = math.nan
 
     def _restart(self, seq: int) -> None:
-        self.last = seq
+        self.seq = seq
         self.missing = set()
         self.streak = []
         self.pending = -1
 
-    def update(self, seq: int) -> dict[str, int]:
-        """Take the number ``seq``; return the counter changes it makes."""
+    def refresh(self) -> None:
+        """Every REFRESH ordinary frames: a window of WINDOW_S s or more gives the interval."""
+        self.countdown = self.REFRESH
+        self.n_win += self.REFRESH
+        span = self.t - self.t_anchor
+        if not span >= self.WINDOW_S:
+            return
+        dt = span / self.n_win
+        self.dt_ema = dt if math.isnan(self.dt_ema) else 0.7 * self.dt_ema + 0.3 * dt
+        self.gap_hi = max(self.gap_win, self.gap_prev)
+        self.gap_prev, self.gap_win = self.gap_win, 0.0
+        self.quiet_s = max(self.WRAP_SILENCE * self.dt_ema, self.BURST_FACTOR * self.gap_hi)
+        self.t_anchor, self.n_win = self.t, 0
+
+    def _timing(self, recv: float | None) -> float:
+        """The silence before this frame (NaN: unknown) and the timing taken on to it."""
+        if recv is None:
+            return math.nan
+        dt = recv - self.t
+        self.t = recv
+        if 0.0 <= dt < self.quiet_s:  # an ordinary interval (NaN: the time was unknown)
+            if dt > self.gap_win:
+                self.gap_win = dt
+            self.countdown -= 1
+            if not self.countdown:
+                self.refresh()
+        else:  # a silence, unknown or back: a new window
+            self.t_anchor, self.n_win, self.countdown, self.gap_win = recv, 0, self.REFRESH, 0.0
+        return dt
+
+    def wraps(self, seq: int, dt: float) -> int:
+        """The wraps of the number hidden by a silence of ``dt`` s (see the class docstring)."""
+        if not dt >= self.quiet_s or seq < self.RESTART_BELOW:
+            return 0
+        d = (seq - self.seq - 1) % 256
+        return max(0, round((dt / self.dt_ema - 1 - d) / 256))
+
+    def update(self, seq: int, recv: float | None = None) -> dict[str, int]:
+        """Take the number ``seq`` (received at ``recv``); return the counter changes it makes."""
         out: dict[str, int] = {}
+        wraps = self.wraps(seq, self._timing(recv))
         held = self.pending
         if held >= 0:
             self.pending = -1
             ahead = (seq - held) % 256
             if 1 <= ahead < 128:  # it goes on ahead of the held number: the jump was real
-                lost = self._advance(held) + self._advance(seq)
+                lost = self._advance(held) + self._advance(seq) + 256 * wraps
                 return {"lost": lost} if lost else {}
             out["out_of_sequence"] = 1
-        gap = (seq - self.last - 1) % 256  # frames missing between the newest and this one
+        gap = (seq - self.seq - 1) % 256  # frames missing between the newest and this one
+        if wraps:  # a flood: the silence says how many wraps the number hides
+            out["lost"] = out.get("lost", 0) + 256 * wraps + self._advance(seq)
+            return out
         if gap == 0:
             self._advance(seq)
             return out
@@ -137,9 +230,9 @@ class SeqTracker:
     def _advance(self, seq: int) -> int:
         """``seq`` is the sender's newest number: the gap to it is lost (returned), its
         missing numbers remembered (for reordering) while within 127."""
-        gap = (seq - self.last - 1) % 256
+        gap = (seq - self.seq - 1) % 256
         self.streak = []
-        self.last = seq
+        self.seq = seq
         if gap:
             self.missing.update((seq - 1 - k) % 256 for k in range(gap))
         if self.missing:
@@ -148,17 +241,14 @@ class SeqTracker:
 
 
 def track_seq(trackers: dict[tuple[int, int], SeqTracker], key: tuple[int, int], seq: int,
-              counters: dict[str, int]) -> None:  # fmt: skip
-    """Take sender ``key``'s number ``seq`` into its tracker (a new sender: a new tracker)."""
+              counters: dict[str, int], recv: float | None = None) -> None:  # fmt: skip
+    """Take sender ``key``'s number ``seq`` (received at ``recv``) into its tracker (a new
+    sender: a new tracker)."""
     tracker = trackers.get(key)
     if tracker is None:
-        trackers[key] = SeqTracker(seq)
+        trackers[key] = SeqTracker(seq, recv)
         return
-    if (seq == (tracker.last + 1) & 0xFF and not tracker.missing and not tracker.streak
-            and tracker.pending < 0):  # fmt: skip
-        tracker.last = seq  # the next number, nothing pending: what update() does, no counts
-        return
-    for kind, delta in tracker.update(seq).items():
+    for kind, delta in tracker.update(seq, recv).items():
         counters[kind] += delta
 
 

@@ -47,50 +47,30 @@ from __future__ import annotations
 
 import errno
 import math
-import re
 import socket
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from onboard.errors import ConfigError, ConnectionError_
+from onboard.keys import KEY_BYTES, load_key
 from onboard.mavlink.encode import Encoder
 from onboard.rows import EstimateRow
 
 DEFAULT_DESTINATION = "udpout:127.0.0.1:14550"
 DEFAULT_SYSID = 1
 DEFAULT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-SIGNING_KEY_BYTES = 32
-_HEX_KEY = re.compile(r"^[0-9a-fA-F]{64}$")
+SIGNING_KEY_BYTES = KEY_BYTES
 
 
 def load_signing_key(spec: str | bytes) -> bytes:
-    """A MAVLink2 secret key: 32 bytes as given, 64 hex digits, or the path of a file
-    holding the 32 raw bytes or 64 hex digits (surrounding whitespace ignored).
-    ConfigError (one line, exit 2) otherwise. (MAVProxy and QGroundControl derive the
-    key from a passphrase as sha256(passphrase); pass that digest's hex.)"""
+    """A MAVLink2 secret key: 32 bytes as given, or what :func:`onboard.keys.load_key` reads
+    (64 hex digits, or a file of 32 raw bytes or 64 hex digits)."""
     if isinstance(spec, bytes):
         if len(spec) != SIGNING_KEY_BYTES:
             raise ConfigError(f"MAVLink2 signing key must be {SIGNING_KEY_BYTES} bytes, got {len(spec)}")
         return spec
-    text = spec.strip()
-    if _HEX_KEY.match(text):
-        return bytes.fromhex(text)
-    p = Path(text).expanduser()
-    try:
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"signing key {text!r}: neither 64 hex digits nor an existing file") from None
-    except OSError as exc:
-        raise ConfigError(f"signing key file {p}: cannot read: {exc.strerror or exc}") from None
-    if len(data) == SIGNING_KEY_BYTES:
-        return data
-    stripped = data.strip()
-    if _HEX_KEY.match(stripped.decode("ascii", errors="replace")):
-        return bytes.fromhex(stripped.decode("ascii"))
-    raise ConfigError(f"signing key file {p}: expected {SIGNING_KEY_BYTES} raw bytes or 64 hex digits, "
-                      f"got {len(data)} bytes")
+    return load_key(spec, "signing key")
 
 
 def wind_cov_arguments(row: EstimateRow) -> dict[str, Any]:

@@ -11,6 +11,7 @@ import socket
 import struct
 from pathlib import Path
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from onboard.mavlink.decode import Decoder
@@ -342,3 +343,57 @@ def test_a_second_vehicle_in_a_replay_changes_no_row(tmp_path: Path) -> None:
     assert [(r.time_s, r.valid, r.reason) for r in got] == [(r.time_s, r.valid, r.reason) for r in ref]
     others = reader.senders["others"]
     assert list(others) == ["2:1"] and others["2:1"]["frames"] == len(recs) - lag
+
+
+def _with_forged(recs: list, at: float, dts_us: list[int]) -> list:
+    """The records with forged ATTITUDE samples (the real one's fields, time + each of
+    ``dts_us``) inserted right after the real ATTITUDE at fraction ``at`` of them."""
+    from dataclasses import replace
+
+    from onboard.records import Received
+
+    atts = [i for i, it in enumerate(recs) if isinstance(it.record, Attitude)]
+    i = atts[int(at * len(atts))]
+    it = recs[i]
+    fakes = [Received(replace(it.record, time_boot_us=it.record.time_boot_us + dt), it.sysid, it.compid,
+                      it.seq, it.recv_time_s) for dt in dts_us]
+    return [*recs[: i + 1], *fakes, *recs[i + 1 :]]
+
+
+@pytest.mark.parametrize("dt_us", [86_400_000_000, -10_000_000])
+def test_several_samples_of_one_stream_off_the_clock_move_nothing(tmp_path: Path, dt_us: int) -> None:
+    """Item 2: "a reboot needs the evidence of several streams". Before (the committed one-clock
+    check, these records): the second forged ATTITUDE (the same stream going on from the first)
+    confirmed the jump: a day ahead moved the last time_s from 20.0 to 86 420.04 s (4 320 000
+    more skipped steps, then the real samples a "reboot"); 10 s back was a reboot, the last
+    time_s 30.0. After: one stream is no evidence; each forged sample is a bad value and the
+    rows are those of the flight without them (that replay)."""
+    recs = _sitl_records(tmp_path)
+    ref_rows, ref_c = _run(recs)
+    rows, c = _run(_with_forged(recs, 0.5, [dt_us, dt_us + 20_000, dt_us + 40_000]))
+    assert c.reboots == ref_c.reboots == 0 and c.skipped_steps == ref_c.skipped_steps
+    assert c.bad_values == ref_c.bad_values + 3
+    assert [(r.time_s, r.valid) for r in rows] == [(r.time_s, r.valid) for r in ref_rows]
+
+
+def test_another_stream_or_system_time_confirms_a_reboot() -> None:
+    """The alignment's rule (alignment.off_clock): the same stream again confirms nothing;
+    another stream within 2 s of receive time does, later than that does not; SYSTEM_TIME
+    gone back confirms at once."""
+    from onboard.alignment import StreamAlignment
+    from onboard.stream_health import HealthConfig
+
+    def fresh() -> StreamAlignment:
+        return StreamAlignment(HealthConfig(), {}, 0.02)
+
+    al = fresh()
+    assert not al.off_clock("attitude", 1.0, True, 5.0, 100.0)
+    assert not al.off_clock("attitude", 1.02, True, 5.0, 100.02)  # (the same stream)
+    assert al.off_clock("position", 1.03, True, 5.0, 100.03)  # another stream: a reboot
+    al = fresh()
+    assert not al.off_clock("attitude", 1.0, True, 5.0, 100.0)
+    assert not al.off_clock("position", 1.5, True, 5.0, 103.0)  # 3 s later: no evidence
+    al = fresh()
+    al.note_system_time(500.0, 99.0, 1.0)
+    al.note_system_time(0.9, 99.5, 1.0)  # SYSTEM_TIME went back 499 s
+    assert al.off_clock("attitude", 1.0, True, 5.0, 100.0)

@@ -28,7 +28,6 @@ from onboard.rates import MAX_WINDOW_SAMPLES, MIN_RATE_SPAN_S, RateMeter
 from onboard.summary import format_summary
 
 REPO = Path(__file__).resolve().parents[2]
-LOG = Path("/tmp/ident/logs/box120.tlog")  # a 120 s sitl tlog (bench/replay_identity's set)
 
 
 def _samples(m: RateMeter, kind: str) -> int:
@@ -95,10 +94,8 @@ def _peak_rss_kb(log: Path) -> int:
     return int(kb)
 
 
-def test_replay_rss_is_flat_in_log_length(tmp_path: Path) -> None:
-    if not LOG.is_file():
-        pytest.skip(f"{LOG} missing (bench/replay_identity's sitl logs)")
-    data = LOG.read_bytes()
+def test_replay_rss_is_flat_in_log_length(tmp_path: Path, box120_tlog: Path) -> None:
+    data = box120_tlog.read_bytes()  # a 120 s sitl tlog (tests/conftest.py)
     rss = {}
     for n in (1, 10, 30):
         big = tmp_path / f"big{n}.tlog"

@@ -20,7 +20,6 @@ import pytest
 from onboard.errors import MissingDependencyError
 
 REPO = Path(__file__).resolve().parents[2]
-SITL_LOG = Path("/tmp/ident/logs/box120.tlog")
 
 
 def _run_without(module: str, argv: list[str]) -> subprocess.CompletedProcess[str]:
@@ -43,8 +42,6 @@ def _check(proc: subprocess.CompletedProcess[str], extra: str) -> None:
 
 
 def _tlog(tmp_path: Path) -> Path:
-    if SITL_LOG.is_file():
-        return SITL_LOG
     out = tmp_path / "f.tlog"
     subprocess.run([sys.executable, "-m", "sitl", "fly", "--duration", "5", "--tlog", str(out)],
                    cwd=REPO, check=True, capture_output=True, timeout=120)

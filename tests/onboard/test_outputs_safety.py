@@ -27,7 +27,6 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
-LOG = Path("/tmp/ident/logs/box120.tlog")  # a 120 s sitl tlog (bench/replay_identity's set)
 SHIPPED = REPO / "onboard" / "data" / "mtd_gpc_va.npz"
 
 
@@ -48,14 +47,10 @@ def one_line(err: str) -> str:
 
 
 @pytest.fixture
-def log(tmp_path: Path) -> Path:
-    """A copy of the sitl log (the attack's), else a stand-in: the path checks run before the
-    log is read, so any bytes do."""
+def log(tmp_path: Path, box120_tlog: Path) -> Path:
+    """A copy of a 120 s sitl tlog (the attack's victim, tests/conftest.py)."""
     p = tmp_path / "v.tlog"
-    if LOG.is_file():
-        shutil.copy(LOG, p)
-    else:
-        p.write_bytes(bytes(range(256)) * 4000)  # 1 MB
+    shutil.copy(box120_tlog, p)
     return p
 
 
@@ -118,16 +113,15 @@ def test_two_outputs_cannot_share_a_file(log: Path, tmp_path: Path) -> None:
     assert p.returncode == 2 and "--summary-json" in one_line(p.stderr)
     p = onboard("replay", str(log), "--out", "-", "--jsonl", "-")
     assert p.returncode == 2 and "stdout" in one_line(p.stderr)
-    # Two outputs to /dev/null destroy nothing: allowed (a stand-in log is not a log: exit 4).
+    # Two outputs to /dev/null destroy nothing: allowed.
     p = onboard("replay", str(log), "--out", "/dev/null", "--jsonl", "/dev/null")
-    assert p.returncode == (0 if LOG.is_file() else 4), p.stderr
+    assert p.returncode == 0, p.stderr
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full on this system")
 @pytest.mark.parametrize("flag", ["--out", "--jsonl"])
-def test_dev_full_is_exit_6_with_the_path_and_a_summary(flag: str, tmp_path: Path) -> None:
-    if not LOG.is_file():
-        pytest.skip(f"{LOG} missing (bench/replay_identity's sitl logs)")
+def test_dev_full_is_exit_6_with_the_path_and_a_summary(flag: str, tmp_path: Path, box120_tlog: Path) -> None:
+    LOG = box120_tlog
     summ = tmp_path / "s.json"
     p = onboard("replay", str(LOG), flag, "/dev/full", "--summary-json", str(summ))
     assert p.returncode == 6, p.stderr  # (before the fix: CSV exit 2 without the path)
@@ -137,9 +131,8 @@ def test_dev_full_is_exit_6_with_the_path_and_a_summary(flag: str, tmp_path: Pat
     assert s["exit_status"] == 6 and "/dev/full" in s["stopped_by"]
 
 
-def test_disk_full_mid_run_leaves_whole_lines_and_a_summary(tmp_path: Path) -> None:
-    if not LOG.is_file():
-        pytest.skip(f"{LOG} missing (bench/replay_identity's sitl logs)")
+def test_disk_full_mid_run_leaves_whole_lines_and_a_summary(tmp_path: Path, box120_tlog: Path) -> None:
+    LOG = box120_tlog
     mnt = tmp_path / "mnt"
     mnt.mkdir()
     m = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],

@@ -264,7 +264,7 @@ def test_bad_signing_key_is_a_one_line_error(flight_log: Path, nominal_gain_path
 
 
 # ------------------------------------------------------------------ wind_alt (issue #17 item 12)
-def test_wind_alt_is_the_global_position_altitude() -> None:
+def test_wind_alt_is_the_global_position_altitude(box120_tlog: Path) -> None:
     """Attack: WIND_COV wind_alt was NaN on every frame although GLOBAL_POSITION_INT gives the
     altitude (EstimateRow.alt_msl_m was never set). Records of a sitl tlog fed one by one (as a
     live link delivers them: GLOBAL_POSITION_INT records built) give valid rows whose
@@ -277,9 +277,7 @@ def test_wind_alt_is_the_global_position_altitude() -> None:
     from onboard.estimator import Estimator
     from onboard.sources.tlog import read_tlog
 
-    log = Path("/tmp/ident/logs/box120.tlog")
-    if not log.is_file():
-        pytest.skip("sitl sample log /tmp/ident/logs/box120.tlog absent")
+    log = box120_tlog  # a 120 s sitl tlog (tests/conftest.py)
     est = Estimator(load_gain(None))
     rows = []
     for item in read_tlog(log):
