@@ -35,12 +35,9 @@ def _att(t_us: int, yaw_deg: float) -> Attitude:
 def test_position_and_yaw_resets_before_one_step_are_both_reported() -> None:
     for order in ("position first", "yaw first"):
         gate, counters = _gate()
-        checks = [
-            lambda: gate.check_jump(_pos(0, 0.0), _pos(20_000, 30.0), 0.02),
-            lambda: gate.check_jump(_att(0, 0.0), _att(20_000, 5.0), 0.02),
-        ]
-        for check in checks if order == "position first" else checks[::-1]:
-            check()
+        jumps = [(_pos(0, 0.0), _pos(20_000, 30.0)), (_att(0, 0.0), _att(20_000, 5.0))]
+        for prev, rec in jumps if order == "position first" else jumps[::-1]:
+            gate.check_jump(prev, rec, 0.02)
         reason = gate.stream_problem(0.04)
         assert reason is not None and reason.startswith("EKF reset: "), (order, reason)
         assert "position jumped 30.0 m" in reason and "yaw jumped 5.0 deg" in reason, (order, reason)
