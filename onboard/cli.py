@@ -526,9 +526,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     est = _estimator(gain, cfg, fallback=load_fallback(cfg, gain, args.airframe))
     files, net = _make_sinks(cfg, default_stdout=True)
     # A replay can wait for its sinks: every sink is written synchronously (no drops).
+    # WIND_COV's wind_alt is the GLOBAL_POSITION_INT altitude: built only when it is sent
+    builds = frozenset({"GLOBAL_POSITION_INT"}) if cfg.output.wind_cov is not None else frozenset()
     pipe = Pipeline(est, file_sinks=files + net, queued_sinks=(),
                     cfg=PipelineConfig(intake_batches=cfg.queues.intake_batches,
-                                       sink_rows=cfg.queues.sink_rows))
+                                       sink_rows=cfg.queues.sink_rows, replay_builds=builds))
     try:
         summary = asyncio.run(pipe.run_replay(records, description=f"{kind} {args.log}",
                                               handle_signals=True))

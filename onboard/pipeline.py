@@ -139,6 +139,9 @@ class PipelineConfig:
     # live: after this long (wall clock) without a record, one invalid row per step period
     # ("link: no data for 2.0 s") until data returns (issue #17 item 11); 0: never
     outage_after_s: float = 2.0
+    # replay: messages of COUNT_ONLY_MESSAGES to build after all (a WIND_COV sink needs
+    # GLOBAL_POSITION_INT for its wind_alt; the columnar replay then ends a batch at each one)
+    replay_builds: frozenset[str] = frozenset()
 
 
 class _StopRequest:
@@ -360,7 +363,8 @@ class Pipeline:
         n = self.cfg.replay_batch
         batch: list[Received] = []
         if isinstance(records, BatchedReplay):  # a tlog: batches with rates, count-only records not built
-            for b in records.replay_batches(n, COUNT_ONLY_MESSAGES, columns=self.cfg.replay_columns):
+            count_only = COUNT_ONLY_MESSAGES - self.cfg.replay_builds
+            for b in records.replay_batches(n, count_only, columns=self.cfg.replay_columns):
                 if not await self._put_or_stop(b, stop, consumer):
                     return
             return

@@ -304,11 +304,41 @@ def test_wind_alt_is_the_global_position_altitude(box120_tlog: Path) -> None:
 
 
 def test_replay_rows_carry_no_altitude_and_build_no_global_position(flight_log: Path) -> None:
-    """The replay's cost: GLOBAL_POSITION_INT stays count-only (onboard.pipeline
-    COUNT_ONLY_MESSAGES), so a replay's rows keep alt_msl_m None (NaN on WIND_COV)."""
-    from onboard.pipeline import COUNT_ONLY_MESSAGES
+    """The replay's cost: without a WIND_COV sink GLOBAL_POSITION_INT stays count-only
+    (onboard.pipeline COUNT_ONLY_MESSAGES), so such a replay's rows keep alt_msl_m None."""
+    from onboard.pipeline import COUNT_ONLY_MESSAGES, PipelineConfig
 
     assert "GLOBAL_POSITION_INT" in COUNT_ONLY_MESSAGES
+    assert PipelineConfig().replay_builds == frozenset()
+
+
+@pytest.mark.network
+def test_replay_with_wind_cov_fills_wind_alt(box120_tlog: Path, tmp_path: Path) -> None:
+    """`replay LOG --wind-cov udpout:...` builds GLOBAL_POSITION_INT (PipelineConfig.
+    replay_builds), so its WIND_COV carry the altitude too: each frame's wind_alt is the
+    GLOBAL_POSITION_INT altitude (mm -> m, pymavlink's decode of the same log) nearest its
+    time_usec, within 0.5 m (the bound of test_wind_alt_is_the_global_position_altitude)."""
+    from pymavlink import mavutil
+
+    rx = Receiver()
+    try:
+        r = subprocess.run([sys.executable, "-m", "onboard", "replay", str(box120_tlog), "--out",
+                            str(tmp_path / "e.csv"), "--wind-cov", f"udpout:127.0.0.1:{rx.port}"],
+                           cwd=REPO, capture_output=True, text=True, timeout=120)
+    finally:
+        rx.stop()
+    assert r.returncode == 0, r.stderr
+    assert len(rx.wind) == len(_valid_rows(tmp_path / "e.csv")) > 500
+    gpi: list[tuple[float, float]] = []
+    m = mavutil.mavlink_connection(str(box120_tlog), dialect="common")
+    while (msg := m.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        gpi.append((msg.time_boot_ms * 1e-3, msg.alt * 1e-3))
+    times = np.array([t for t, _ in gpi])
+    alts = np.array([a for _, a in gpi])
+    for w in rx.wind[:: max(1, len(rx.wind) // 50)]:
+        i = int(np.argmin(np.abs(times - w.time_usec * 1e-6)))
+        assert abs(times[i] - w.time_usec * 1e-6) < 0.03
+        assert w.wind_alt == pytest.approx(alts[i], abs=0.5)
 
 
 # ------------------------------------------------------------------ the socket (issue #17 item 4)
