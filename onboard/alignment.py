@@ -114,6 +114,9 @@ class StreamAlignment:
         the module docstring)."""
         if not back and self._jumped_to is not None and abs(t - self._jumped_to) <= window_s:
             return True  # (near a confirmed jump ahead: the other streams following it)
+        if not back and any(s.last_t is not None and abs(t - s.last_t) <= window_s
+                            for k, s in self.streams.items() if k != key):  # fmt: skip
+            return True  # (the other streams are on that clock already: this one paused, catching up)
         st = self._systime_back
         if back and st is not None and abs(t - st[1]) <= window_s and _near(recv_s, st[0]):
             self.clock_suspect = self._systime_back = None  # (SYSTEM_TIME went back too)
@@ -176,6 +179,10 @@ class StreamAlignment:
             s.last_t, s.sample = None, None
         for h in self.health.values():
             h.restart()
+        # boot times of the old clock mean nothing on the new one
+        self.airspeed = self.airspeed_boot_s = None
+        self.clock_suspect = self._jumped_to = self._systime_back = None
+        self._systime = None
         return outage
 
     def resume(self, t: float) -> float:

@@ -262,6 +262,13 @@ class Estimator:
         # else: keep the state and the old segment; _new_segment carries the wind states (rotated)
         self.gate.restart()
         self._next_k = None
+        # boot times of the old clock mean nothing on the new one (the airspeed's, alignment)
+        self._ok_since = None
+        self.amsl_of_z0_m = None
+        if self._air is not None:
+            self._air.restart()
+        if self._pair is not None:
+            self._pair.restart()
 
     def _outage_rows(self, t: float) -> list[EstimateRow]:
         """Invalid rows for the steps of a reboot's outage (see _reboot), on the run clock."""

@@ -312,6 +312,11 @@ class FilterPair:
         self.switches = 0
         self.jumps: list[float] = []  # |Δw| at each switch (m/s)
 
+    def restart(self) -> None:
+        """An autopilot reboot: no blend in progress (the last estimates and the counts of
+        steps and switches go on)."""
+        self.blend_left = 0
+
     def reseed(self) -> None:
         """The airspeed filter takes the no-airspeed filter's state (its airspeed is back)."""
         self.va.reset(self.na.state)

@@ -246,6 +246,11 @@ class AirspeedCheck:
         self._span = [0.0, 0.0, 0.0, 0.0]  # groundspeed min, max; throttle min, max
         self.wind_bad = False  # the last wind-consistency verdict (inconsistent)
 
+    def restart(self) -> None:
+        """An autopilot reboot: the stuck detector's times are boot times of the old clock."""
+        self._ref = None
+        self.wind_bad = False
+
     def check(self, t: float, airspeed: float | None, airspeed_boot_s: float | None,
               groundspeed: float, throttle: float) -> str:  # fmt: skip
         if airspeed_boot_s is None:

@@ -61,7 +61,7 @@ from onboard.estimator import Estimator
 from onboard.fastpath.columns import ColumnBatch
 from onboard.rates import RateMeter
 from onboard.record_kinds import record_kind, record_time_s
-from onboard.records import Received, ReplayBatch
+from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, ReplayBatch
 from onboard.rows import EstimateRow
 from onboard.sinks.base import BatchSink, Sink
 from onboard.sinks.queued import QueuedSink, one_line_error, sink_name
@@ -79,6 +79,11 @@ IntakeBatch = list[Received] | ReplayBatch | ColumnBatch
 COUNT_ONLY_MESSAGES: frozenset[str] = frozenset(
     {"ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "SYSTEM_TIME", "COMMAND_ACK", "WIND", "WIND_COV"}
 )
+
+
+#: The records the estimator steps on: the link watchdog's clock (a link that still carries
+#: HEARTBEAT or VFR_HUD but none of these is an outage for the estimate).
+_STEP_RECORDS: frozenset[type] = frozenset({Attitude, PositionNed, ActuatorOutputs, BodyRates})
 
 
 class OutputError(OnboardError):
@@ -206,7 +211,8 @@ class Pipeline:
         """Non-blocking hand-off for live links: drops (and counts) when the queue is full."""
         if not batch:
             return
-        self.last_intake_mono = time.monotonic()
+        if any(type(it.record) in _STEP_RECORDS for it in batch):  # (HEARTBEATs alone: still an outage)
+            self.last_intake_mono = time.monotonic()
         q = self._queue()
         try:
             q.put_nowait(batch)
@@ -470,18 +476,22 @@ class Pipeline:
                 asyncio.ensure_future(source.closed.wait()): "link closed",
                 consumer: "estimator stopped",
             }
+            if watchdog is not None:  # (its rows go to the file sinks: an OutputError ends the run)
+                waits[watchdog] = "estimator stopped"
             timeout = None if duration_s is None else max(0.0, duration_s - (time.monotonic() - t0))
             done, pending = await asyncio.wait(set(waits), timeout=timeout,
                                                return_when=asyncio.FIRST_COMPLETED)
             for f in pending:
-                if f is not consumer:
+                if f is not consumer and f is not watchdog:
                     f.cancel()
             if not done:
                 stop.set("duration reached")
             elif stop.reason is None and stop.event.is_set():
                 stop.set("stop requested")
-            elif consumer in done:
-                consumer.result()  # raises the estimator task's error (e.g. OutputError)
+            elif consumer in done or watchdog in done:
+                for task in (consumer, watchdog):
+                    if task is not None and task in done:
+                        task.result()  # raises the task's error (e.g. OutputError)
                 stop.set("estimator stopped")
             elif stop.reason is None:
                 stop.set(f"link closed: {source.error}" if source.error else "link closed")
@@ -545,8 +555,8 @@ class Pipeline:
                 rows.append(row)
                 n_written += 1
             if rows:
-                self.outage_rows += len(rows)
                 self._emit_many(rows)
+                self.outage_rows += len(rows)
 
     async def _status_loop(self, source: LiveSource) -> None:
         while True:

@@ -122,6 +122,28 @@ def test_stuck_while_the_groundspeed_changes() -> None:
     assert set(out) == {"ok"}
 
 
+def test_a_reboot_forgets_the_old_clocks_airspeed() -> None:
+    """Found in review: the airspeed's boot time and the stuck detector's start are boot times;
+    an autopilot reboot (the clock back to ~0) left them on the old clock, so a pitot that sent
+    nothing after the reboot was never "stale" (t - airspeed_boot_s < 0) and a stuck one never
+    "stuck" (t - t0 < 0) until the new clock passed the old times. After
+    StreamAlignment.reboot and AirspeedCheck.restart: "none" until a VFR_HUD of the new clock,
+    and the stuck detector starts again from the first sample (3.02 s, as above)."""
+    from onboard.alignment import StreamAlignment
+
+    cfg = EstimatorConfig()
+    al = StreamAlignment(cfg.health, cfg.expected_rate_hz, 0.02)
+    al.airspeed, al.airspeed_boot_s = 20.0, 1000.0
+    al.reboot(None, None)
+    assert (al.airspeed, al.airspeed_boot_s) == (None, None)
+    c = _check()
+    out = [c.check(995.0 + 0.02 * k, 20.0, 995.0 + 0.02 * k, 18.0 + 0.02 * k, 0.5) for k in range(200)]
+    assert out[-1] == "stuck"
+    c.restart()  # the reboot: the same stuck value on the new clock, from t = 0
+    out = [c.check(0.02 * k, 20.0, 0.02 * k, 18.0 + 0.02 * k, 0.5) for k in range(200)]
+    assert out.index("stuck") == 151  # (before the fix: "ok" until the new clock passed 995 s)
+
+
 def test_constant_airspeed_in_steady_flight_is_not_stuck() -> None:
     """Nothing moved (groundspeed and throttle constant): a constant airspeed is plausible."""
     c = _check()

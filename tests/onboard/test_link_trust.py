@@ -397,3 +397,126 @@ def test_another_stream_or_system_time_confirms_a_reboot() -> None:
     al.note_system_time(500.0, 99.0, 1.0)
     al.note_system_time(0.9, 99.5, 1.0)  # SYSTEM_TIME went back 499 s
     assert al.off_clock("attitude", 1.0, True, 5.0, 100.0)
+
+
+# ------------------------------------------------------------------ found in review (issue #17)
+def test_one_stream_paused_longer_than_max_gap_is_taken_again(box120_tlog: Path) -> None:
+    """One stream (LOCAL_POSITION_NED) paused for 7 s (> max_gap_s, 5 s) while the others went
+    on: its first sample after the pause is ahead of its own newest by 7 s, but the other
+    streams are on that clock already, so it is taken (alignment.off_clock). Before the fix it
+    was held as a lone jump with nothing to confirm it, every later sample too: the stream was
+    dropped for the rest of the run (all rows "stale"). Expected: from 3 s after the pause on,
+    the rows' validity is the uncut flight's (the same gating of the same samples) but for the
+    few rows where the segment structure shifts (a segment starts anew after the pause: its
+    envelope checks run against another start heading), at most 1 %."""
+    from onboard.cli import load_gain
+    from onboard.estimator import Estimator
+    from onboard.records import PositionNed
+
+    items = list(TlogReader(box120_tlog))
+    t0 = next(it.record.time_boot_us for it in items if isinstance(it.record, Attitude)) * 1e-6
+    cut_from, cut_to = t0 + 30.0, t0 + 37.0
+
+    def paused(it: object) -> bool:
+        r = it.record  # type: ignore[attr-defined]
+        return isinstance(r, PositionNed) and cut_from < r.time_boot_us * 1e-6 < cut_to
+
+    def validity(recs: list) -> dict[int, bool]:  # type: ignore[type-arg]
+        est = Estimator(load_gain(None))
+        rows = [r for it in recs for r in est.feed(it)]
+        return {r.time_usec: r.valid for r in rows if r.time_usec is not None
+                and r.time_usec * 1e-6 > cut_to + 3.0}  # fmt: skip
+
+    whole = validity(items)
+    cut = validity([it for it in items if not paused(it)])
+    assert len(cut) == len(whole) > 3000
+    assert sum(whole.values()) > 1000
+    assert abs(sum(cut.values()) - sum(whole.values())) <= 0.01 * len(whole)  # (before: 0 valid)
+    assert sum(cut[k] == whole[k] for k in whole) >= 0.99 * len(whole)
+
+
+def test_watchdog_output_error_ends_the_run_with_exit_6() -> None:
+    """A file sink that fails while the link watchdog writes its "link: no data" rows (a disk
+    full during an outage) ends the live run with the OutputError (exit 6), as a failure in
+    the estimator task does. Before the fix the watchdog task died silently and run_live
+    returned normally with no error."""
+    from onboard.cli import load_gain
+    from onboard.estimator import Estimator
+    from onboard.pipeline import OutputError, Pipeline, PipelineConfig
+    from onboard.rows import EstimateRow
+
+    class Failing:
+        def __init__(self) -> None:
+            self.rows: list[EstimateRow] = []
+
+        def write(self, row: EstimateRow) -> None:
+            if (row.reason or "").startswith("link"):
+                raise OSError(28, "No space left on device")
+            self.rows.append(row)
+
+        def close(self) -> None:
+            pass
+
+    async def go() -> None:
+        link = open_link("udpin:127.0.0.1:0", request_streams=False, log=lambda _m: None)
+        pipe = Pipeline(Estimator(load_gain(None)), [Failing()], cfg=PipelineConfig(outage_after_s=0.2))
+        stop = asyncio.Event()
+        run = asyncio.create_task(pipe.run_live(link, stop_event=stop))
+        for _ in range(500):
+            if link.local_address is not None:
+                break
+            await asyncio.sleep(0.01)
+        assert link.local_address is not None
+        ap = _enc(1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            dst = ("127.0.0.1", link.local_address[1])
+            tx.sendto(_hb(ap, mav.MAV_TYPE_FIXED_WING), dst)
+            for k in range(25):
+                tx.sendto(_att(ap, 1000 + 20 * k), dst)
+                await asyncio.sleep(0.02)
+            try:
+                with pytest.raises(OutputError, match="No space left"):
+                    await asyncio.wait_for(run, 10)  # the outage after 0.2 s: the watchdog writes
+            finally:
+                stop.set()
+
+    asyncio.run(go())
+
+
+def test_heartbeats_alone_are_an_outage_for_the_watchdog() -> None:
+    """Found in review: the watchdog's clock was the last batch of any kind, so a link that
+    still carried HEARTBEATs (or VFR_HUD) while the streams stopped wrote neither rows nor
+    "link: no data" rows. Only the records the estimator steps on reset it now: after 0.6 s of
+    HEARTBEATs alone (outage_after_s 0.2, 50 Hz steps) there are "link" rows."""
+    from onboard.cli import load_gain
+    from onboard.estimator import Estimator
+    from onboard.pipeline import Pipeline, PipelineConfig
+    from tests.onboard.test_replay_batches import _ListSink
+
+    sink = _ListSink()
+
+    async def go() -> None:
+        link = open_link("udpin:127.0.0.1:0", request_streams=False, log=lambda _m: None)
+        pipe = Pipeline(Estimator(load_gain(None)), [sink], cfg=PipelineConfig(outage_after_s=0.2))
+        stop = asyncio.Event()
+        run = asyncio.create_task(pipe.run_live(link, stop_event=stop))
+        for _ in range(500):
+            if link.local_address is not None:
+                break
+            await asyncio.sleep(0.01)
+        assert link.local_address is not None
+        ap = _enc(1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            dst = ("127.0.0.1", link.local_address[1])
+            for k in range(25):
+                tx.sendto(_hb(ap, mav.MAV_TYPE_FIXED_WING), dst)
+                tx.sendto(_att(ap, 1000 + 20 * k), dst)
+                await asyncio.sleep(0.02)
+            for _ in range(6):
+                tx.sendto(_hb(ap, mav.MAV_TYPE_FIXED_WING), dst)
+                await asyncio.sleep(0.1)
+        stop.set()
+        await asyncio.wait_for(run, 10)
+
+    asyncio.run(go())
+    assert any((r.reason or "").startswith("link: no data") for r in sink.rows)
