@@ -435,14 +435,33 @@ def test_one_stream_paused_longer_than_max_gap_is_taken_again(box120_tlog: Path)
     assert sum(cut[k] == whole[k] for k in whole) >= 0.99 * len(whole)
 
 
+async def _watched_link(
+    sink: object,
+) -> tuple[asyncio.Task[dict[str, object]], asyncio.Event, tuple[str, int]]:
+    """A live udpin pipeline on a free loopback port with the link watchdog at 0.2 s (the
+    default gain, one file sink): the run task, its stop event and the address to send to."""
+    from onboard.cli import load_gain
+    from onboard.estimator import Estimator
+    from onboard.pipeline import Pipeline, PipelineConfig
+
+    link = open_link("udpin:127.0.0.1:0", request_streams=False, log=lambda _m: None)
+    pipe = Pipeline(Estimator(load_gain(None)), [sink], cfg=PipelineConfig(outage_after_s=0.2))  # type: ignore[list-item]
+    stop = asyncio.Event()
+    run = asyncio.create_task(pipe.run_live(link, stop_event=stop))
+    for _ in range(500):
+        if link.local_address is not None:
+            break
+        await asyncio.sleep(0.01)
+    assert link.local_address is not None
+    return run, stop, ("127.0.0.1", link.local_address[1])
+
+
 def test_watchdog_output_error_ends_the_run_with_exit_6() -> None:
     """A file sink that fails while the link watchdog writes its "link: no data" rows (a disk
     full during an outage) ends the live run with the OutputError (exit 6), as a failure in
     the estimator task does. Before the fix the watchdog task died silently and run_live
     returned normally with no error."""
-    from onboard.cli import load_gain
-    from onboard.estimator import Estimator
-    from onboard.pipeline import OutputError, Pipeline, PipelineConfig
+    from onboard.pipeline import OutputError
     from onboard.rows import EstimateRow
 
     class Failing:
@@ -458,18 +477,9 @@ def test_watchdog_output_error_ends_the_run_with_exit_6() -> None:
             pass
 
     async def go() -> None:
-        link = open_link("udpin:127.0.0.1:0", request_streams=False, log=lambda _m: None)
-        pipe = Pipeline(Estimator(load_gain(None)), [Failing()], cfg=PipelineConfig(outage_after_s=0.2))
-        stop = asyncio.Event()
-        run = asyncio.create_task(pipe.run_live(link, stop_event=stop))
-        for _ in range(500):
-            if link.local_address is not None:
-                break
-            await asyncio.sleep(0.01)
-        assert link.local_address is not None
+        run, stop, dst = await _watched_link(Failing())
         ap = _enc(1)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            dst = ("127.0.0.1", link.local_address[1])
             tx.sendto(_hb(ap, mav.MAV_TYPE_FIXED_WING), dst)
             for k in range(25):
                 tx.sendto(_att(ap, 1000 + 20 * k), dst)
@@ -488,26 +498,14 @@ def test_heartbeats_alone_are_an_outage_for_the_watchdog() -> None:
     still carried HEARTBEATs (or VFR_HUD) while the streams stopped wrote neither rows nor
     "link: no data" rows. Only the records the estimator steps on reset it now: after 0.6 s of
     HEARTBEATs alone (outage_after_s 0.2, 50 Hz steps) there are "link" rows."""
-    from onboard.cli import load_gain
-    from onboard.estimator import Estimator
-    from onboard.pipeline import Pipeline, PipelineConfig
     from tests.onboard.test_replay_batches import _ListSink
 
     sink = _ListSink()
 
     async def go() -> None:
-        link = open_link("udpin:127.0.0.1:0", request_streams=False, log=lambda _m: None)
-        pipe = Pipeline(Estimator(load_gain(None)), [sink], cfg=PipelineConfig(outage_after_s=0.2))
-        stop = asyncio.Event()
-        run = asyncio.create_task(pipe.run_live(link, stop_event=stop))
-        for _ in range(500):
-            if link.local_address is not None:
-                break
-            await asyncio.sleep(0.01)
-        assert link.local_address is not None
+        run, stop, dst = await _watched_link(sink)
         ap = _enc(1)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            dst = ("127.0.0.1", link.local_address[1])
             for k in range(25):
                 tx.sendto(_hb(ap, mav.MAV_TYPE_FIXED_WING), dst)
                 tx.sendto(_att(ap, 1000 + 20 * k), dst)
