@@ -52,6 +52,12 @@ FAULT_KINDS: tuple[str, ...] = (
 DEFAULT_PITOT_STUCK_S = 20.0
 _VFR_HUD_ID = 74
 DEFAULT_REBOOT_OUTAGE_S = 3.0
+#: The faults whose one argument is an optional duration: its name in the usage, its name in
+#: errors, its default (s).
+_OPTIONAL_DURATION: dict[str, tuple[str, str, float]] = {
+    "reboot": ("OUTAGE_S", "outage", DEFAULT_REBOOT_OUTAGE_S),
+    "pitot": ("STUCK_S", "stuck time", DEFAULT_PITOT_STUCK_S),
+}
 DEFAULT_EKF_JUMP = (30.0, 0.0, 5.0)  # north m, east m, yaw deg
 _EARTH_RADIUS_M = 6_371_000.0
 _HEARTBEAT_ID = 0
@@ -124,19 +130,13 @@ def parse_fault(spec: str, message_ids: dict[str, int] | None = None) -> FaultSp
     if start < 0:
         raise FaultError(f"start time must be >= 0 s in --fault {spec!r}")
     args = parts[1:]
-    if kind == "reboot":
+    if kind in _OPTIONAL_DURATION:  # KIND@T[:SECONDS]
+        arg, what, default = _OPTIONAL_DURATION[kind]
         if len(args) > 1:
-            raise FaultError(f"reboot takes @T[:OUTAGE_S], got --fault {spec!r}")
-        d = _num(args[0], "outage", spec) if args else DEFAULT_REBOOT_OUTAGE_S
+            raise FaultError(f"{kind} takes @T[:{arg}], got --fault {spec!r}")
+        d = _num(args[0], what, spec) if args else default
         if d < 0:
-            raise FaultError(f"outage must be >= 0 s in --fault {spec!r}")
-        return FaultSpec(kind, start, d)
-    if kind == "pitot":
-        if len(args) > 1:
-            raise FaultError(f"pitot takes @T[:STUCK_S], got --fault {spec!r}")
-        d = _num(args[0], "stuck time", spec) if args else DEFAULT_PITOT_STUCK_S
-        if d < 0:
-            raise FaultError(f"stuck time must be >= 0 s in --fault {spec!r}")
+            raise FaultError(f"{what} must be >= 0 s in --fault {spec!r}")
         return FaultSpec(kind, start, d)
     if kind == "no-airspeed":
         if args:

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from onboard.mavlink.decode import Decoder
 from onboard.mavlink.verification import SourceFilter
+from onboard.pipeline import Pipeline
 from onboard.records import Attitude, Heartbeat
 from onboard.sources.live import open_link
 from onboard.sources.tlog import TlogReader
@@ -243,25 +244,13 @@ def test_live_outage_writes_invalid_link_rows_once() -> None:
     record has come for outage_after_s (wall clock), one invalid "link: no data" row per step;
     when data returns its steps follow them (time_s strictly increasing: none written twice).
     No wall-clock figure is asserted: only that such rows exist, and the grid."""
-    from onboard.cli import load_gain
-    from onboard.estimator import Estimator
-    from onboard.pipeline import Pipeline, PipelineConfig
     from tests.onboard.test_replay_batches import _ListSink
 
     async def go() -> tuple[list, dict]:
-        link = open_link("udpin:127.0.0.1:0", request_streams=False, log=lambda _m: None)
         sink = _ListSink()
-        pipe = Pipeline(Estimator(load_gain(None)), [sink], cfg=PipelineConfig(outage_after_s=0.2))
-        stop = asyncio.Event()
-        run = asyncio.create_task(pipe.run_live(link, stop_event=stop))
-        for _ in range(500):
-            if link.local_address is not None:
-                break
-            await asyncio.sleep(0.01)
-        assert link.local_address is not None
+        pipe, run, stop, dst = await _watched_link(sink)
         ap = _enc(1)
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        dst = ("127.0.0.1", link.local_address[1])
         tx.sendto(_hb(ap, mav.MAV_TYPE_FIXED_WING), dst)
         t_ms = 1000
         for _ in range(25):  # 0.5 s of ATTITUDE at 50 Hz
@@ -437,12 +426,13 @@ def test_one_stream_paused_longer_than_max_gap_is_taken_again(box120_tlog: Path)
 
 async def _watched_link(
     sink: object,
-) -> tuple[asyncio.Task[dict[str, object]], asyncio.Event, tuple[str, int]]:
+) -> tuple[Pipeline, asyncio.Task[dict[str, object]], asyncio.Event, tuple[str, int]]:
     """A live udpin pipeline on a free loopback port with the link watchdog at 0.2 s (the
-    default gain, one file sink): the run task, its stop event and the address to send to."""
+    default gain, one file sink): the pipeline, its run task, its stop event and the address
+    to send to."""
     from onboard.cli import load_gain
     from onboard.estimator import Estimator
-    from onboard.pipeline import Pipeline, PipelineConfig
+    from onboard.pipeline import PipelineConfig
 
     link = open_link("udpin:127.0.0.1:0", request_streams=False, log=lambda _m: None)
     pipe = Pipeline(Estimator(load_gain(None)), [sink], cfg=PipelineConfig(outage_after_s=0.2))  # type: ignore[list-item]
@@ -453,7 +443,7 @@ async def _watched_link(
             break
         await asyncio.sleep(0.01)
     assert link.local_address is not None
-    return run, stop, ("127.0.0.1", link.local_address[1])
+    return pipe, run, stop, ("127.0.0.1", link.local_address[1])
 
 
 def test_watchdog_output_error_ends_the_run_with_exit_6() -> None:
@@ -477,7 +467,7 @@ def test_watchdog_output_error_ends_the_run_with_exit_6() -> None:
             pass
 
     async def go() -> None:
-        run, stop, dst = await _watched_link(Failing())
+        _, run, stop, dst = await _watched_link(Failing())
         ap = _enc(1)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             tx.sendto(_hb(ap, mav.MAV_TYPE_FIXED_WING), dst)
@@ -503,7 +493,7 @@ def test_heartbeats_alone_are_an_outage_for_the_watchdog() -> None:
     sink = _ListSink()
 
     async def go() -> None:
-        run, stop, dst = await _watched_link(sink)
+        _, run, stop, dst = await _watched_link(sink)
         ap = _enc(1)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for k in range(25):
