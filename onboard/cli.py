@@ -105,6 +105,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                         "64 hex digits (visible in the process list: prefer a file)")
     p.add_argument("--wind-cov-link-id", type=int, metavar="N",
                    help="MAVLink2 signing link id of the WIND_COV link (0..255, default 0)")
+    p.add_argument("--max-sigma-h", type=float, metavar="M/S", dest="max_sigma_h",
+                   help="a row is valid only when its total horizontal 1-sigma is below this "
+                        "(default 1.0; rows above it are 'converging: ...')")
+    p.add_argument("--no-convergence-gate", action="store_false", dest="convergence_gate", default=None,
+                   help="rows are valid as soon as the filter runs (their total covariance still written)")
     p.add_argument("--fsync", action="store_true", default=None,
                    help="fsync file outputs after every row (slower; survives power loss)")
     p.add_argument("--config", metavar="FILE",
@@ -196,6 +201,8 @@ def _config_from_args(args: argparse.Namespace) -> OnboardConfig:
         **_target_system(args.target_system),
         "output.rerun": args.rerun,
         "output.fsync": args.fsync,
+        "estimator.converged_sigma_h_mps": args.max_sigma_h,
+        "estimator.convergence_gate": args.convergence_gate,
     }
     if args.command == "run":
         over.update({

@@ -78,6 +78,10 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     airspeed_wind_margin_mps = 6.0        # airspeed vs |v_ground - wind| further: implausible
     airspeed_recover_s = 5.0              # airspeed good this long: back to the airspeed gain
     airspeed_blend_s = 2.0                # a switch whose estimates differ > 0.3 m/s blends this long
+    converged_sigma_h_mps = 1.0           # a row is valid only when its total horizontal 1-sigma is
+                                          # below this ("converging: ..." rows otherwise; issue #14)
+    convergence_gate = true               # false: no such gate (rows valid as soon as the filter runs)
+    prior_wind_sigma_mps = 10.0           # 1-sigma of the unknown wind at the start (per axis)
 """
 
 from __future__ import annotations
@@ -186,6 +190,9 @@ class EstimatorSettings:
     airspeed_wind_margin_mps: float | None = None
     airspeed_recover_s: float | None = None
     airspeed_blend_s: float | None = None
+    converged_sigma_h_mps: float | None = None
+    convergence_gate: bool | None = None
+    prior_wind_sigma_mps: float | None = None
 
 
 @dataclass(frozen=True)
@@ -233,6 +240,8 @@ ESTIMATOR_RANGES: dict[str, tuple[float, float, str]] = {
     "airspeed_wind_margin_mps": (0.0, 100.0, " m/s"),
     "airspeed_recover_s": (0.0, 600.0, " s"),
     "airspeed_blend_s": (0.0, 60.0, " s"),
+    "converged_sigma_h_mps": (0.0, 100.0, " m/s"),
+    "prior_wind_sigma_mps": (0.0, 100.0, " m/s"),
 }
 #: The longest ``duration_s`` (s): a year.
 MAX_DURATION_S = 31_536_000.0
@@ -457,6 +466,8 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
         "settle_s": ("settle_s", float),
     }
     health_keys = ("min_rate_fraction", "max_link_fault_fraction", "rate_window_s")
+    unc_keys = ("converged_sigma_h_mps", "convergence_gate", "prior_wind_sigma_mps")
+    unc_kw: dict[str, Any] = {}
     env_kw: dict[str, float] = {}
     health_kw: dict[str, float] = {}
     est_kw: dict[str, Any] = {}
@@ -469,9 +480,22 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
             env_kw[name] = conv(v)
         elif f.name in health_keys:
             health_kw[f.name] = float(v)
+        elif f.name in unc_keys:
+            unc_kw[f.name] = v
         else:
             est_kw[f.name] = v if isinstance(v, bool) else float(v)
-    return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), health=HealthConfig(**health_kw), **est_kw)
+    from onboard.error_cov import UncertaintyConfig
+
+    gate_on = unc_kw.pop("convergence_gate", True)
+    unc = UncertaintyConfig()
+    if "converged_sigma_h_mps" in unc_kw:
+        unc = dataclasses.replace(unc, converged_sigma_h_mps=float(unc_kw["converged_sigma_h_mps"]))
+    if "prior_wind_sigma_mps" in unc_kw:
+        unc = dataclasses.replace(unc, prior_wind_sigma_mps=float(unc_kw["prior_wind_sigma_mps"]))
+    if not gate_on:
+        unc = dataclasses.replace(unc, converged_sigma_h_mps=None)
+    return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), health=HealthConfig(**health_kw),
+                           uncertainty=unc, **est_kw)  # fmt: skip
 
 
 def as_dict(cfg: OnboardConfig) -> dict[str, Any]:

@@ -42,7 +42,16 @@ from typing import TypeVar
 import numpy as np
 
 from onboard.alignment import StreamAlignment
-from onboard.estimator_types import Counters, EstimatorConfig, FilterStepInput, Measured, mark_airspeed
+from onboard.error_cov import ErrorCovariance
+from onboard.estimator_types import (
+    Counters,
+    EstimatorConfig,
+    FilterStepInput,
+    Measured,
+    StepUncertainty,
+    attach_uncertainty,
+    mark_airspeed,
+)
 from onboard.fastpath.columns import ColumnBatch
 from onboard.fastpath.feed import ColumnView, Deferred, feed_columns
 from onboard.filter import FilterPair, WindFilter
@@ -64,6 +73,7 @@ from onboard.records import (
     VfrHud,
 )
 from onboard.rows import EstimateRow, invalid_step_row, step_row
+from onboard.turbulence import TurbulenceEstimator
 
 __all__ = ["Counters", "Estimator", "EstimatorConfig", "FilterStepInput"]
 
@@ -128,6 +138,15 @@ class Estimator:
         self._wind_every = max(1, round(AirspeedCheck.WIND_CHECK_EVERY_S * gain.meta.rate_hz))
         self.airspeed_steps: dict[str, int] = {}  # valid steps by airspeed status
         self._na_start = 0  # counters.valid_steps when the no-airspeed filter (re)started
+        # The total error covariance (issue #14): one tracker per filter, the turbulence estimate
+        ucfg = cfg.uncertainty
+        self._cov = ErrorCovariance(gain, ucfg)
+        self._cov_na = ErrorCovariance(fallback, ucfg) if self._pair is not None and fallback else None
+        self.turbulence = TurbulenceEstimator(ucfg.turbulence, self.period_s, meas.v_trim, 76.0,
+                                              ucfg.noise.airspeed_mps)  # fmt: skip
+        self._seed_pending = False
+        self._seed_va = True  # the segment's first sample has a good airspeed
+        self._seed_idx = _seed_indices(gain)
 
     @property
     def t_origin_s(self) -> float | None:
@@ -255,12 +274,16 @@ class Estimator:
         outage = self.align.reboot(recv_s, self._next_k)
         if outage is None or outage > self.cfg.carry_wind_max_s:
             self.filter.reset()
+            self._cov.reset()
             if self._pair is not None:
                 self._pair.na.reset()
                 self._na_start = self.counters.valid_steps
+            if self._cov_na is not None:
+                self._cov_na.reset()
             self._segment = None
         # else: keep the state and the old segment; _new_segment carries the wind states (rotated)
         self.gate.restart()
+        self.turbulence.restart()
         self._next_k = None
         # boot times of the old clock mean nothing on the new one (the airspeed's, alignment)
         self._ok_since = None
@@ -329,7 +352,7 @@ class Estimator:
         m = self._measure(t)
         if isinstance(m, EstimateRow):
             return m
-        du, dy, x_m, y_m, z_m = m
+        du, dy, x_m, y_m, z_m, unc = m
         pair = self._pair
         if pair is not None:  # both filters (FilterPair): the row from the one _airspeed chose
             wind, cov, src = pair.step_ned(du, dy, self._va_step, self._want)
@@ -338,15 +361,18 @@ class Estimator:
                            None if self.amsl_of_z0_m is None else self.amsl_of_z0_m - z_m)  # fmt: skip
             if src or self._air_status != "ok":
                 mark_airspeed(row, self._air_status, src)
+            attach_uncertainty(row, unc, src)
             return row
         # w_NED = R_z(psi_s) w_T and R Sigma R^T, the rotation folded into the filter's output rows
         wind, cov = self.filter.step_ned(du, dy)
         # wind, cov and X are this step's own: handed over, not copied (cov.diagonal(), what
         # np.diag(cov) returns, is a read-only view of cov).
-        return step_row(
+        row = step_row(
             self.align.run_time(t), wind, cov, self._parametric, np.array([x_m, y_m, z_m]), round(t * 1e6),
             None if self.amsl_of_z0_m is None else self.amsl_of_z0_m - z_m,
         )
+        attach_uncertainty(row, unc, 0)
+        return row
 
     def _measure(self, t: float) -> EstimateRow | Measured:
         """A step up to the filter: its invalid row (ValidityGate's reasons and the samples'
@@ -408,6 +434,7 @@ class Estimator:
             # states reset, the wind states carried across, rotated: _new_segment).
             if gate.settling(t):
                 return self._invalid(t, "settling: straight flight not yet held")
+            self._seed_va = airspeed is not None
             self._new_segment(t, yaw, np.array([x_m, y_m, z_m]))
         seg = self._segment
         assert seg is not None
@@ -417,13 +444,48 @@ class Estimator:
         if not math.isfinite(sum(dy) + sum(du)) and not all(map(math.isfinite, dy + du)):
             self.counters.bad_values += 1
             return self._invalid(t, "non-finite measurement")
+        if self._seed_pending:
+            self._seed(dy)
+        unc = self._uncertainty(t, airspeed)
         self.counters.valid_steps += 1
         if not self._va_step:  # (a FilterPair step without the airspeed filter: re-seed it later)
             self._va_behind = True
         if self._observer is not None:
             self._observer(FilterStepInput(self.counters.segments, round(t * 1e6), tuple(du), tuple(dy),
                                            seg.R_ned_from_track, seg.psi_s))  # fmt: skip
-        return du, dy, x_m, y_m, z_m
+        return du, dy, x_m, y_m, z_m, unc
+
+    def _seed(self, dy: list[float]) -> None:
+        """A segment's first step: the measured rigid-body states of block 0 of each filter
+        from this sample (issue #14 item 1: the filter starts at the aircraft's state, not at
+        trim); the deferred steps of feed_columns were run at _new_segment."""
+        self._seed_pending = False
+        idx, rows = self._seed_idx
+        if not self._seed_va and rows and rows[-1] == 9:  # no good airspeed: u_r stays at trim
+            idx, rows = idx[:-1], rows[:-1]
+        vals = [dy[i] for i in rows]
+        self.filter.seed_states(idx, vals)
+        if self._pair is not None:
+            self._pair.na.seed_states(idx, vals)
+
+    def _uncertainty(self, t: float, airspeed: float | None) -> StepUncertainty:
+        """This step's turbulence estimate and noise-driven covariances (onboard.error_cov), and
+        whether its row is still converging (the row's filter's total horizontal 1-σ above
+        the configured limit)."""
+        sw2 = self.turbulence.update(airspeed)
+        va = self._cov.step(t, sw2) if self._va_step else None
+        cna = self._cov_na
+        na = cna.step(t, sw2) if cna is not None else None
+        limit = self.cfg.uncertainty.converged_sigma_h_mps
+        why = ""
+        if limit is not None:
+            tr = self._cov if cna is None or self._want == 0 else cna
+            if not tr.available:
+                pass
+            elif tr.sigma_h_mps > limit:
+                why = f"converging: σ_h {tr.sigma_h_mps:.1f} m/s"
+                self.counters.converging += 1
+        return StepUncertainty(va, na, self.turbulence.var_horiz_m2ps2, sw2, why)
 
     def _airspeed(
         self, t: float, airspeed: float | None, throttle: float, vx: float, vy: float
@@ -456,6 +518,8 @@ class Estimator:
             if d is not None and d.n:
                 d.run(self.filter)
             pair.reseed()
+            if self._cov_na is not None:
+                self._cov.copy_from(self._cov_na)
             self._va_behind = False
         if self._ok_since is None:
             self._ok_since = t
@@ -499,10 +563,46 @@ class Estimator:
         for f in filters:
             f.reset_rigid_body()
             f.set_track_heading(new.cos_psi, new.sin_psi)
+        self._seed_pending = True
+        self._start_covariances(t, new, float(X[2]))
         self.meas.new_segment()
         self._segment = new
         self.gate.was_valid = True
         self.counters.segments += 1
+
+
+    def _start_covariances(self, t: float, seg: Segment, z_m: float) -> None:
+        """The error covariance trackers at a new segment (onboard.error_cov): block 0's
+        rigid-body prior is the measurement noise for the states _seed sets, the Dryden
+        variance (plus (0.3 m/s)² for the trim's α) for v_r and w_r, and σ_u² + 1 m²/s² for
+        u_r without an airspeed."""
+        tb = self.turbulence
+        sw2 = tb.sigma_w2
+        ucfg = self.cfg.uncertainty
+        alt = ucfg.altitude_m if ucfg.altitude_m is not None else max(-z_m, 3.0)
+        tb.set_altitude(alt, self.meas.v_trim)
+        nz = ucfg.noise
+        for tr, g in ((self._cov, self.gain), (self._cov_na, self.fallback_gain)):
+            if tr is None or g is None:
+                continue
+            rb = [nz.position_m**2] * 3 + [nz.attitude_rad**2] * 3
+            seeded_u = self.meas.use_airspeed and self._seed_va
+            rb += [nz.airspeed_mps**2 if seeded_u else tb.var_horiz_m2ps2 + 1.0]
+            rb += [tb.var_horiz_m2ps2 + 0.09, sw2 + 0.09] + [nz.rate_radps**2] * 3
+            tr.start_segment(t, seg.cos_psi, seg.sin_psi, alt, np.array(rb), sw2)
+
+
+def _seed_indices(gain: GainFile) -> tuple[np.ndarray, list[int]]:
+    """Block 0's states that a measurement reads directly (the fixed-wing C of Eq. (17b):
+    X, Θ, ω, and V_a ≈ u_r) and the measurement rows that give them."""
+    states = list(gain.meta.state_names)
+    idx, rows = [], []
+    for i, name in enumerate(gain.meta.measurement_names):
+        s = "u_r" if name == "V_a" else name
+        if s in states[: gain.meta.block_size]:
+            idx.append(states.index(s))
+            rows.append(i)
+    return np.array(idx, dtype=np.intp), rows
 
 
 def fallback_problem(gain: GainFile, fallback: GainFile) -> str | None:

@@ -13,12 +13,28 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from onboard.error_cov import UncertaintyConfig
 from onboard.frames import EnvelopeConfig
 from onboard.rows import EstimateRow
 from onboard.stream_health import HealthConfig
 
-#: What _measure gives a step that may feed the filter: du, dy and the position X (m, NED).
-Measured = tuple[list[float], list[float], float, float, float]
+#: What _measure gives a step that may feed the filter: du, dy and the position X (m, NED), and
+#: its StepUncertainty.
+Measured = tuple[list[float], list[float], float, float, float, "StepUncertainty"]
+
+
+@dataclass(frozen=True)
+class StepUncertainty:
+    """A step's noise-driven wind-error covariances (NED, 3×3, read-only; None: not available)
+    of the filter (``va``) and of the no-airspeed fallback (``na``), the turbulence estimate
+    (σ_u² = σ_v², σ_w², m²/s²), and "converging: σ_h X m/s" when the row is not yet a promise
+    (onboard.error_cov; "" otherwise)."""
+
+    va: NDArray[np.float64] | None
+    na: NDArray[np.float64] | None
+    var_horiz_m2ps2: float
+    var_vert_m2ps2: float
+    converging: str
 
 
 @dataclass(frozen=True)
@@ -59,6 +75,8 @@ class EstimatorConfig:
     # stream ("attitude", "position", "actuators"): on a live link the rates requested.
     health: HealthConfig = field(default_factory=HealthConfig)
     expected_rate_hz: dict[str, float] = field(default_factory=dict)
+    # The total error covariance, the turbulence estimate and the convergence gate (issue #14)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
 
 
 @dataclass(frozen=True)
@@ -88,6 +106,7 @@ class Counters:
     segments: int = 0
     bad_values: int = 0
     ekf_resets: int = 0
+    converging: int = 0  # filter steps whose row is invalid as "converging" (issue #14 item 4)
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
@@ -102,3 +121,26 @@ def mark_airspeed(row: EstimateRow, status: str, src: int) -> None:
     item 10): its ``airspeed`` status and ``gain`` (0 "airspeed", 1 "no-airspeed", 2 "blend"),
     set in the estimator's own fresh row (EstimateRow's fields; None: ok, the airspeed gain)."""
     row.__dict__.update(airspeed=status, gain=_GAIN_NAMES[src])
+
+
+def attach_uncertainty(row: EstimateRow, u: StepUncertainty, src: int) -> None:
+    """Give a filter step's row its total covariance (the noise-driven part of the filter the
+    row is from, ``src`` as FilterPair's: 0, 1, 2 = blend, plus the row's parametric one) and
+    the turbulence estimate; a converging row becomes invalid with the reason, its wind kept."""
+    noise = u.va if src == 0 else u.na if src == 1 else _larger(u.va, u.na)
+    d = row.__dict__
+    if noise is not None:
+        tot = row.cov_ned + noise
+        tot.setflags(write=False)
+        d["cov_total_ned"] = tot
+    d["turb_var_horiz_m2ps2"] = u.var_horiz_m2ps2
+    d["turb_var_vert_m2ps2"] = u.var_vert_m2ps2
+    if u.converging:
+        d["valid"] = False
+        d["reason"] = u.converging
+
+
+def _larger(a: NDArray[np.float64] | None, b: NDArray[np.float64] | None) -> NDArray[np.float64] | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return a if float(np.trace(a)) >= float(np.trace(b)) else b

@@ -117,6 +117,11 @@ class WindFilter:
         """
         self._x[self._rigid_idx] = 0.0
 
+    def seed_states(self, idx: NDArray[np.intp], values: list[float]) -> None:
+        """Set the states ``idx`` to ``values`` (a segment's first sample: its measured
+        rigid-body states, issue #14 item 1), the rest kept."""
+        self._x[idx] = values
+
     # -- step -----------------------------------------------------------------------------
     def step(self, du: ArrayLike, dy: ArrayLike) -> WindEstimate:
         """Advance one sample with input and measurement perturbations about trim."""

@@ -82,6 +82,13 @@ class EstimateRow:
         from the airspeed gain alone or with the airspeed not good: the airspeed's status
         ("ok", "none", "stale", "stuck", "implausible") and the gain the row is from
         ("airspeed", "no-airspeed", "blend"); None (the default): ok, the airspeed gain.
+    cov_total_ned: the total error covariance of the wind estimate (issue #14), 3×3 m²/s²,
+        NED: the noise-driven part (turbulence, sensor noise, the start and segment
+        transients: onboard.error_cov) plus the parametric one (``cov_ned``). None when not
+        computed (an invalid row before the filter ran, or a gain too large for it).
+    turb_var_horiz_m2ps2, turb_var_vert_m2ps2: the turbulence estimate (onboard.turbulence),
+        the variance of the wind about its mean per horizontal axis (σ_u² = σ_v²) and
+        vertically (σ_w²), m²/s²: WIND_COV's var_horiz / var_vert. None when not estimated.
     """
 
     time_s: float
@@ -96,6 +103,9 @@ class EstimateRow:
     alt_msl_m: float | None = None
     airspeed: str | None = None
     gain: str | None = None
+    cov_total_ned: NDArray[np.float64] | None = None
+    turb_var_horiz_m2ps2: float | None = None
+    turb_var_vert_m2ps2: float | None = None
 
     def __post_init__(self) -> None:
         # Normalized in the instance dict (what object.__setattr__ does on a frozen dataclass).
@@ -108,6 +118,8 @@ class EstimateRow:
         d["cov_ned"] = _ro(self.cov_ned, (3, 3), "cov_ned")
         if self.position_ned_m is not None:
             d["position_ned_m"] = _ro(self.position_ned_m, (3,), "position_ned_m")
+        if self.cov_total_ned is not None:
+            d["cov_total_ned"] = _ro(self.cov_total_ned, (3, 3), "cov_total_ned")
         check_row(valid, wind.tolist(), self.reason)
 
     @classmethod
@@ -138,8 +150,15 @@ class EstimateRow:
             time_s=float(time_s), valid=bool(valid), wind_ned_mps=wind_ned_mps, var_ned_m2ps2=var_ned_m2ps2,
             cov_ned=cov_ned, reason=reason, parametric=bool(parametric), position_ned_m=position_ned_m,
             time_usec=time_usec, alt_msl_m=alt_msl_m, airspeed=None, gain=None,
+            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None,
         )  # fmt: skip
         return row
+
+    @property
+    def var_total_ned_m2ps2(self) -> NDArray[np.float64]:
+        """Diagonal of ``cov_total_ned`` (NaN when it is None), m²/s²."""
+        c = self.cov_total_ned
+        return NAN3_RO if c is None else c.diagonal()
 
     @classmethod
     def from_cov(
@@ -196,6 +215,7 @@ def step_row(
         time_s=time_s, valid=True, wind_ned_mps=wind_ned_mps, var_ned_m2ps2=cov_ned.diagonal(),
         cov_ned=cov_ned, reason="", parametric=parametric, position_ned_m=position_ned_m,
         time_usec=time_usec, alt_msl_m=alt_msl_m, airspeed=None, gain=None,
+            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None,
     )  # fmt: skip
     return row
 
@@ -210,5 +230,6 @@ def invalid_step_row(time_s: float, reason: str, parametric: bool, time_usec: in
         time_s=time_s, valid=False, wind_ned_mps=NAN3_RO, var_ned_m2ps2=NAN3_RO, cov_ned=NAN33_RO,
         reason=reason, parametric=parametric, position_ned_m=None, time_usec=time_usec, alt_msl_m=None,
         airspeed=None, gain=None,
+            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None,
     )  # fmt: skip
     return row

@@ -24,7 +24,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from onboard.alignment import Stream, StreamAlignment
-from onboard.estimator_types import Counters, EstimatorConfig, Measured, mark_airspeed
+from onboard.estimator_types import (
+    Counters,
+    EstimatorConfig,
+    Measured,
+    StepUncertainty,
+    attach_uncertainty,
+    mark_airspeed,
+)
 from onboard.fastpath.columns import (
     K_ACTUATORS,
     K_ATTITUDE,
@@ -99,7 +106,7 @@ class Deferred:
     row :meth:`run` appends to ``done``; the deferred rows come out in the order of the Nones."""
 
     __slots__ = ("_est", "_measure", "align", "done", "n", "na_done", "na_out", "pair", "parametric",
-                 "status", "times", "uy", "va_step", "want", "xyz")  # fmt: skip
+                 "status", "times", "unc", "uy", "va_step", "want", "xyz")  # fmt: skip
 
     def __init__(self, est: Estimator) -> None:
         self._est = est
@@ -115,6 +122,7 @@ class Deferred:
         self.uy: list[float] = []
         self.times: list[float] = []  # boot time of each step (s)
         self.xyz: list[float] = []
+        self.unc: list[StepUncertainty] = []
         # with a FilterPair: per step, whether the airspeed filter steps, the source wanted and
         # the airspeed status; the no-airspeed filter's outputs of the first na_done steps
         self.va_step: list[bool] = []
@@ -127,7 +135,8 @@ class Deferred:
         m = self._measure(t)
         if isinstance(m, EstimateRow):
             return m
-        du, dy, x_m, y_m, z_m = m
+        du, dy, x_m, y_m, z_m, unc = m
+        self.unc.append(unc)
         self.uy += du
         self.uy += dy
         self.times.append(t)
@@ -178,9 +187,13 @@ class Deferred:
         t_usec = [round(t * 1e6) for t in self.times]
         rows = step_rows(run_times, means, covs, self.parametric, xyz, t_usec)
         if pair is not None:
-            for row, src, st in zip(rows, srcs, self.status, strict=True):
+            for row, src, st, u in zip(rows, srcs, self.status, self.unc, strict=True):
                 if src or st != "ok":
                     mark_airspeed(row, st, src)
+                attach_uncertainty(row, u, src)
+        else:
+            for row, u in zip(rows, self.unc, strict=True):
+                attach_uncertainty(row, u, 0)
         self.done += rows
         self._clear()
 

@@ -75,7 +75,9 @@ def test_no_vfr_hud_uses_the_fallback_gain_from_the_start(no_vfr_hud_tlog: Path)
                 assert (a.airspeed, a.gain) == ("none", "no-airspeed")
         air = summary["estimator"]["airspeed"]
         assert air["switches"] == 0 and air["time_on_airspeed_gain_s"] == 0
-        assert air["time_on_fallback_gain_s"] == pytest.approx(0.02 * summary["rows_valid"])
+        # every filter step on the fallback: the valid rows and those still converging (issue #14)
+        steps = summary["rows_valid"] + summary["estimator"]["converging"]
+        assert air["time_on_fallback_gain_s"] == pytest.approx(0.02 * steps)
 
 
 def test_no_vfr_hud_without_fallback_says_why(no_vfr_hud_tlog: Path) -> None:

@@ -256,8 +256,9 @@ def test_live_run_sigterm_same_rows_as_replay_and_wind_cov(tmp_path: Path, nomin
     collector = threading.Thread(target=collect, daemon=True)
     collector.start()
     out, summ = tmp_path / "live.csv", tmp_path / "s.json"
+    # (the convergence gate off: an 8 s flight does not converge from the 10 m/s wind prior)
     proc, port = _start_run("--gain", str(nominal_gain_path), "--out", str(out),
-                            "--summary-json", str(summ),
+                            "--summary-json", str(summ), "--no-convergence-gate",
                             "--wind-cov", f"udpout:127.0.0.1:{wc.getsockname()[1]}",
                             "--wind-cov-sysid", "7", "--wind-cov-compid", "158")
     ap = FakeAutopilot(flight, ("127.0.0.1", port)).start()
@@ -266,7 +267,8 @@ def test_live_run_sigterm_same_rows_as_replay_and_wind_cov(tmp_path: Path, nomin
         rec = tmp_path / "sent.tlog"
         ap.recording().write_tlog(rec)
         ref_out = tmp_path / "replay.csv"
-        r = onboard("replay", str(rec), "--gain", str(nominal_gain_path), "--out", str(ref_out))
+        r = onboard("replay", str(rec), "--gain", str(nominal_gain_path), "--out", str(ref_out),
+                    "--no-convergence-gate")
         assert r.returncode == 0, r.stderr
         want = _count_lines(ref_out)
         deadline = time.monotonic() + 30

@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from onboard.estimator import Estimator
+from onboard.error_cov import UncertaintyConfig
+from onboard.estimator import Estimator, EstimatorConfig
 from onboard.gain_file import GainFile, read_gain_file, write_gain_file
 from onboard.pipeline import Pipeline, PipelineConfig
 from onboard.rates import RateMeter
@@ -141,9 +142,15 @@ def make_flight(gain: GainFile, duration_s: float = 12.0, *, turn: tuple[float, 
     return fl
 
 
-def direct_rows(gain: GainFile, tlog: Path) -> list[EstimateRow]:
+#: The estimator without the convergence gate (issue #14 item 4): the synthetic flights here last
+#: a few seconds, less than the filter needs to converge from its 10 m/s wind prior, and these
+#: tests are about the pipeline, not the gate (tests/onboard/test_convergence.py is).
+NO_GATE = EstimatorConfig(uncertainty=UncertaintyConfig(converged_sigma_h_mps=None))
+
+
+def direct_rows(gain: GainFile, tlog: Path, cfg: EstimatorConfig | None = None) -> list[EstimateRow]:
     """Reference: every record of the tlog fed straight to the Estimator."""
-    est = Estimator(gain)
+    est = Estimator(gain, cfg)
     return est.feed_many(read_tlog(tlog))
 
 
@@ -281,10 +288,10 @@ def test_replay_pipeline_equals_direct_estimator(gain: GainFile, tmp_path: Path)
     times, validity and reasons exactly)."""
     tlog = tmp_path / "f.tlog"
     make_flight(gain, 12.0).write_tlog(tlog)
-    ref = direct_rows(gain, tlog)
+    ref = direct_rows(gain, tlog, NO_GATE)
     assert any(r.valid for r in ref) and any(not r.valid for r in ref)  # the turn is invalid
     sink, queued = ListSink(), ListSink()
-    pipe = Pipeline(Estimator(gain), file_sinks=[sink], queued_sinks=[queued],
+    pipe = Pipeline(Estimator(gain, NO_GATE), file_sinks=[sink], queued_sinks=[queued],
                     cfg=PipelineConfig(intake_batches=2, replay_batch=7))
     summary = asyncio.run(pipe.run_replay(read_tlog(tlog)))
     assert_same_rows(sink.rows, ref, tol=1e-12)

@@ -24,7 +24,7 @@ import pytest
 
 from onboard.gain_file import GainFile
 from tests.onboard import test_pipeline as tp
-from tests.onboard.test_pipeline import direct_rows, make_flight
+from tests.onboard.test_pipeline import NO_GATE, direct_rows, make_flight
 
 nominal_gain_path = tp.nominal_gain_path
 gain = tp.gain
@@ -62,10 +62,10 @@ def test_replay_rerun_file_reads_back(tmp_path: Path, nominal_gain_path: Path, g
     pytest.importorskip("rerun")
     log = tmp_path / "f.tlog"
     make_flight(gain, 8.0).write_tlog(log)  # straight, a 30° bank turn at 5-7 s, straight
-    ref = direct_rows(gain, log)
+    ref = direct_rows(gain, log, NO_GATE)  # (the gate off: an 8 s flight does not converge)
     rrd, out = tmp_path / "x.rrd", tmp_path / "e.csv"
     r = subprocess.run([sys.executable, "-m", "onboard", "replay", str(log), "--gain", str(nominal_gain_path),
-                        "--rerun", str(rrd), "--out", str(out)],
+                        "--rerun", str(rrd), "--out", str(out), "--no-convergence-gate"],
                        cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     with out.open(newline="") as f:

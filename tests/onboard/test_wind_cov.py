@@ -174,8 +174,10 @@ class Receiver:
 
 
 def _replay(log: Path, gain_path: Path, out: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """`replay`, the convergence gate off: a 4 s flight does not converge from the 10 m/s wind
+    prior, and these tests are about WIND_COV's delivery (the gate: test_convergence.py)."""
     return subprocess.run([sys.executable, "-m", "onboard", "replay", str(log), "--gain", str(gain_path),
-                           "--out", str(out), *args],
+                           "--out", str(out), "--no-convergence-gate", *args],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
 
 

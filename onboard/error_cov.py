@@ -1,0 +1,233 @@
+"""The total error covariance of the wind estimate, on the runtime's clock (issue #14).
+
+The error system z_{k+1} = F z_k + w_k of the filter that runs (onboard.error_model) has
+constant F and Q within a straight segment, so its covariance has a closed form there::
+
+    P_k = P∞ + F^k (P_s − P∞) F^kᵀ,   P∞ = F P∞ Fᵀ + Q                 (discrete Lyapunov)
+
+with P_s the covariance at the segment's start. The wind error's covariance, in the segment's
+track frame, plus the model-error floor, rotated to NED::
+
+    Σ_k = R_z(ψ_s) [ H P∞ Hᵀ + κ² G_k (P_s − P∞) G_kᵀ + Σ_floor ] R_z(ψ_s)ᵀ,   G_k = H F^k
+
+G_k is advanced every ``update_every_steps`` steps (G ← G F^N) and Σ held between updates: the
+transient only decays, so holding it is conservative, and a step costs a counter. κ
+(``transient_inflation``) and the floor are the bench-calibrated terms (bench/calibration.py):
+
+    Σ_floor = diag(a_h² + b_h² σ_w², a_h² + b_h² σ_w², a_v² + b_v² σ_w²)
+
+(the θ bias beyond the gain's own gPC variance, the actuator and pitch-trim referencing of the
+vertical, and the ZOH/Galerkin residuals the error model drops). The row's total covariance is
+Σ_k plus the parametric one, Eq. (31c) (onboard.filter).
+
+Events, all from onboard.estimator:
+- start (first segment, or after the filter restarts): the prior. The mean wind is unknown,
+  w̄ ~ N(0, σ₀² I), so block 0's ζ error is −(w̄ + d): Cov = σ₀² I + Cov(d); τ stationary.
+- a new segment: P_s = P_k of the last one; over the gap Δ (the filter frozen) τ evolves and
+  the truth's ζ moves by ∫ ω_c (g − d) dt (ErrorModel.gap); the ζ errors of every block and d are
+  rotated into the new track frame (the filter rotates its ζ the same way); the rigid-body
+  rows and columns are reset: zero in the higher blocks (the filter zeroes them, their truth is
+  0), block 0 from the first sample (``rb_var``: the measured states' noise, the unmeasured
+  ones' prior).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from onboard.error_model import ErrorModel, SensorNoiseModel, build_error_model, lowpass_cutoff_hz
+from onboard.gain_file import GainFile
+from onboard.turbulence import TurbulenceConfig
+
+Array = NDArray[np.float64]
+
+#: The model of each (gain, altitude bucket, noise, cutoff): a deterministic function of its key,
+#: kept so that the filters of a run (and the runs of one process) build it once.
+_MODELS: dict[tuple[object, ...], ErrorModel] = {}
+_MAX_MODELS = 16
+_ALT_STEP = math.log(1.25)  # altitude buckets: ±12 % in the Dryden lengths
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """The total covariance's settings (module docstring). Defaults: bench/calibration.py."""
+
+    noise: SensorNoiseModel = field(default_factory=SensorNoiseModel)
+    turbulence: TurbulenceConfig = field(default_factory=TurbulenceConfig)
+    prior_wind_sigma_mps: float = 10.0  # σ₀ of the unknown mean wind at the start
+    mean_wind_walk_m2ps3: float = 1e-3  # q_m: the mean wind's random walk
+    floor_h_mps: float = 0.06  # a_h
+    floor_h_per_turb: float = 0.05  # b_h (per m/s of σ_w)
+    floor_v_mps: float = 0.02  # a_v
+    floor_v_per_turb: float = 0.18  # b_v
+    transient_inflation: float = 1.5  # κ
+    update_every_steps: int = 25  # N
+    # A row is valid only when the total horizontal 1-σ is below this (None: no such gate)
+    converged_sigma_h_mps: float | None = 1.0
+    altitude_m: float | None = None  # Dryden lengths at this height; None: above the local origin
+    max_states: int = 1200  # larger gains: no total covariance (O(n³) at the first segment)
+
+
+def model_for(gain: GainFile, cfg: UncertaintyConfig, altitude_m: float) -> ErrorModel:
+    """The (cached) error model of ``gain`` at the altitude bucket of ``altitude_m``."""
+    h = max(3.0, min(altitude_m, 305.0))
+    bucket = round(math.log(h) / _ALT_STEP)
+    key = (gain.meta.arrays_sha256, gain.n_states, bucket, cfg.noise, lowpass_cutoff_hz(gain))
+    m = _MODELS.get(key)
+    if m is None:
+        if len(_MODELS) >= _MAX_MODELS:
+            _MODELS.pop(next(iter(_MODELS)))
+        m = _MODELS[key] = build_error_model(gain, cfg.noise, math.exp(bucket * _ALT_STEP), key[4])
+    return m
+
+
+def _rot(c: float, s: float) -> Array:
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class ErrorCovariance:
+    """The noise-driven wind-error covariance of one filter (module docstring)."""
+
+    def __init__(self, gain: GainFile, cfg: UncertaintyConfig) -> None:
+        self.gain = gain
+        self.cfg = cfg
+        self.available = gain.n_states <= cfg.max_states
+        self._model: ErrorModel | None = None
+        self._p_s: Array | None = None  # P at the segment's start (None: from the prior next)
+        self._d: Array | None = None  # P_s − P∞(σ_w² of the start)
+        self._g: Array | None = None
+        self._fn: Array | None = None  # F^N
+        self._k = 0
+        self._held: Array | None = None
+        self._r = np.eye(3)
+        self._t_last: float | None = None
+        self._sw2_seg = 0.0
+        self._alt = 76.0
+        self.sigma_h_mps = math.inf
+
+    def reset(self) -> None:
+        """The filter restarted from zero: the next segment starts from the prior."""
+        self._p_s = None
+        self._held = None
+        self.sigma_h_mps = math.inf
+
+    def copy_from(self, other: ErrorCovariance) -> None:
+        """The filter was re-seeded from ``other``'s filter (FilterPair.reseed): its error is
+        other's now; propagated from here by this filter's own model."""
+        if other._p_s is None or other._model is None or not self.available:
+            self.reset()
+            return
+        self._alt = other._alt
+        m = self._model = model_for(self.gain, self.cfg, self._alt)
+        self._fn = m.power(self.cfg.update_every_steps)
+        self._start_from(other.current(), other._r, other._sw2_seg, other._t_last, m.n_z)
+        self._k = 0
+
+    def current(self) -> Array:
+        """P_k (n_z × n_z) now."""
+        m, p_s, d = self._model, self._p_s, self._d
+        assert m is not None and p_s is not None and d is not None
+        fk = m.power(self._k)
+        return m.steady(self._sw2_seg, self.cfg.mean_wind_walk_m2ps3) + fk @ d @ fk.T
+
+    def _start_from(self, p: Array, r: Array, sw2: float, t_last: float | None, nz: int) -> None:
+        m = self._model
+        assert m is not None and p.shape == (nz, nz)
+        self._p_s = p
+        self._sw2_seg = sw2
+        self._d = p - m.steady(sw2, self.cfg.mean_wind_walk_m2ps3)
+        self._r = r
+        self._t_last = t_last
+        self._g = m.h
+        self._held = None
+
+    def start_segment(self, t_s: float, cos_psi: float, sin_psi: float, altitude_m: float,
+                      rb_var: Array, sigma_w2: float) -> None:  # fmt: skip
+        """A segment whose first step is at boot time ``t_s``, heading ψ_s (its cos, sin),
+        ``rb_var`` the prior variances of block 0's rigid-body states (in block order)."""
+        if not self.available:
+            return
+        cfg = self.cfg
+        alt = self._alt = cfg.altitude_m if cfg.altitude_m is not None else altitude_m
+        q_m = cfg.mean_wind_walk_m2ps3
+        old = self._model
+        r_new = _rot(cos_psi, sin_psi)
+        if self._p_s is None or old is None:
+            m = self._model = model_for(self.gain, cfg, alt)
+            p = self._prior(m, sigma_w2)
+        else:
+            p = self.current()
+            m = self._model = model_for(self.gain, cfg, alt)
+            if self._t_last is not None:
+                dt = t_s - m.period_s - self._t_last
+                if dt > 0.5 * m.period_s:
+                    j, qd = m.gap(dt, sigma_w2, q_m)
+                    p = j @ p @ j.T + qd
+            rel = r_new.T @ self._r  # old track frame → new (frames.start_segment)
+            rot = np.eye(m.n_z)
+            for i in range(0, len(m.idx_zeta), 3):
+                ii = m.idx_zeta[i : i + 3]
+                rot[np.ix_(ii, ii)] = rel
+            dd = np.arange(m.n, m.n + 3)
+            rot[np.ix_(dd, dd)] = rel
+            p = rot @ p @ rot.T
+        p = p.copy()
+        p[m.idx_rb, :] = 0.0
+        p[:, m.idx_rb] = 0.0
+        p[m.idx_rb0, m.idx_rb0] = rb_var
+        if self._fn is None or old is not m:
+            self._fn = m.power(cfg.update_every_steps)
+        self._start_from(0.5 * (p + p.T), r_new, sigma_w2, t_s - m.period_s, m.n_z)
+        self._k = 0
+
+    def _prior(self, m: ErrorModel, sigma_w2: float) -> Array:
+        """The start: all filter states 0, τ stationary, the mean wind N(0, σ₀² I)."""
+        pt = m.tau_stationary(sigma_w2, self.cfg.mean_wind_walk_m2ps3)
+        nz = m.n_z
+        p = np.zeros((nz, nz))
+        tau = np.arange(m.n, nz)
+        p[np.ix_(tau, tau)] = pt
+        z0 = m.idx_zeta[:3]
+        p[np.ix_(z0, z0)] = self.cfg.prior_wind_sigma_mps**2 * np.eye(3) + pt[:3, :3]
+        p[np.ix_(z0, tau)] = -pt[:3, :]
+        p[np.ix_(tau, z0)] = -pt[:, :3]
+        return p
+
+    def step(self, t_s: float, sigma_w2: float) -> Array | None:
+        """The step at boot time ``t_s``: Σ_k in NED (3×3, read-only; shared between the
+        steps it is held for), or None when not available (no segment, or a gain too large)."""
+        if self._p_s is None:
+            return None
+        self._k += 1
+        self._t_last = t_s
+        held = self._held
+        if held is not None and (self._k - 1) % self.cfg.update_every_steps:
+            return held
+        m = self._model
+        assert m is not None and self._d is not None and self._g is not None
+        if self._k == 1:
+            g = self._g = m.h @ m.F
+        else:
+            assert self._fn is not None
+            g = self._g = self._g @ self._fn
+        cfg = self.cfg
+        kap2 = cfg.transient_inflation**2
+        hg, hn, hm = m.hph
+        c = sigma_w2 * hg + hn + cfg.mean_wind_walk_m2ps3 * hm + kap2 * (g @ self._d @ g.T)
+        fh = cfg.floor_h_mps**2 + cfg.floor_h_per_turb**2 * sigma_w2
+        fv = cfg.floor_v_mps**2 + cfg.floor_v_per_turb**2 * sigma_w2
+        c[0, 0] += fh
+        c[1, 1] += fh
+        c[2, 2] += fv
+        r = self._r
+        out = r @ c @ r.T
+        out = 0.5 * (out + out.T)
+        out.setflags(write=False)
+        self._held = out
+        a, b, d = out[0, 0], out[0, 1], out[1, 1]
+        self.sigma_h_mps = math.sqrt(max(0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0))
+        return out
