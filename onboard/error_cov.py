@@ -123,7 +123,7 @@ class ErrorCovariance:
             return
         self._alt = other._alt
         m = self._model = model_for(self.gain, self.cfg, self._alt)
-        self._fn = m.power(self.cfg.update_every_steps)
+        self._fn = np.linalg.matrix_power(m.F, self.cfg.update_every_steps)
         self._start_from(other.current(), other._r, other._sw2_seg, other._t_last, m.n_z)
         self._k = 0
 
@@ -180,7 +180,7 @@ class ErrorCovariance:
         p[:, m.idx_rb] = 0.0
         p[m.idx_rb0, m.idx_rb0] = rb_var
         if self._fn is None or old is not m:
-            self._fn = m.power(cfg.update_every_steps)
+            self._fn = np.linalg.matrix_power(m.F, cfg.update_every_steps)
         self._start_from(0.5 * (p + p.T), r_new, sigma_w2, t_s - m.period_s, m.n_z)
         self._k = 0
 

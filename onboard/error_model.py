@@ -137,18 +137,25 @@ def lyap_continuous(a: Array, q: Array) -> Array:
     return 0.5 * (p + p.T)
 
 
-def lyap_discrete(f: Array, qs: list[Array], tol: float = 1e-13) -> tuple[list[Array], list[Array]]:
+def lyap_discrete(
+    f: Array, qs: list[Array], tol: float = 1e-13, keep_above: float = 1e-10
+) -> tuple[list[Array], list[NDArray[np.float32]]]:
     """P_i = Σ_k F^k Q_i F^kᵀ for each Q_i, by doubling (Smith's method: P ← P + A P Aᵀ,
-    A ← A², A = F^(2^j)); also returns the powers F^(2^j) it made (onboard.error_cov uses them
-    for F^k). F must be Schur stable (a synthesized filter is: its gain file says so)."""
+    A ← A², A = F^(2^j)); also returns the powers F^(2^j), j ≥ 1, in float32, while their
+    largest entry is above ``keep_above`` (onboard.error_cov forms F^k from them; beyond, the
+    transient F^k D F^kᵀ is below 1e-20 of D: zero). F must be Schur stable (a synthesized
+    filter is: its gain file says so)."""
     a = f.copy()
     ps = [q.copy() for q in qs]
-    powers = [f.copy()]
+    powers: list[NDArray[np.float32]] = []
     for _ in range(40):
-        ps = [p + a @ p @ a.T for p in ps]
+        for i, p in enumerate(ps):
+            ps[i] = p + a @ p @ a.T
         a = a @ a
-        powers.append(a)
-        if float(np.abs(a).max()) < tol:
+        big = float(np.abs(a).max())
+        if big > keep_above:
+            powers.append(a.astype(np.float32))
+        if big < tol:
             break
     else:
         raise ValueError("the filter's error dynamics are not stable (doubling did not converge)")
@@ -188,11 +195,11 @@ class ErrorModel:
     n: int  # filter states
     period_s: float
     F: Array
-    P_g: Array  # steady covariance per unit σ_w² (m²/s²)
-    P_n: Array  # steady covariance from sensor noise
-    P_m: Array  # steady covariance per unit q_m (m²/s³)
+    P_g: NDArray[np.float32]  # steady covariance per unit σ_w² (m²/s²); float32: memory
+    P_n: NDArray[np.float32]  # steady covariance from sensor noise
+    P_m: NDArray[np.float32]  # steady covariance per unit q_m (m²/s³)
     h: Array  # 3 × n_z
-    powers: tuple[Array, ...]
+    powers: tuple[NDArray[np.float32], ...]  # F^(2^j), j = 1, 2, …
     a_tau: Array
     b_g: Array
     b_m: Array
@@ -208,17 +215,22 @@ class ErrorModel:
         return self.n + N_TAU
 
     def steady(self, sigma_w2: float, q_m: float) -> Array:
-        return sigma_w2 * self.P_g + self.P_n + q_m * self.P_m
+        """P∞ (float64)."""
+        p = sigma_w2 * self.P_g.astype(np.float64)
+        p += self.P_n
+        p += q_m * self.P_m.astype(np.float64)
+        return p
 
     def power(self, k: int) -> Array:
-        """F^k from the binary powers."""
-        out = np.eye(self.n_z)
+        """F^k from F and the binary powers (zero beyond them: see lyap_discrete)."""
+        out = self.F.copy() if k & 1 else np.eye(self.n_z)
+        k >>= 1
         j = 0
         while k:
             if k & 1:
                 if j >= len(self.powers):
-                    return np.zeros((self.n_z, self.n_z))  # F^k below the doubling's tolerance
-                out = self.powers[j] @ out
+                    return np.zeros((self.n_z, self.n_z))
+                out = self.powers[j].astype(np.float64) @ out
             k >>= 1
             j += 1
         return out
@@ -253,9 +265,14 @@ class ErrorModel:
 
 
 def build_error_model(
-    gain: GainFile, noise: SensorNoiseModel, altitude_m: float, lowpass_hz: float
+    gain: GainFile,
+    noise: SensorNoiseModel,
+    altitude_m: float,
+    lowpass_hz: float,
+    system: list[Array] | None = None,
 ) -> ErrorModel:
-    """The error system of ``gain`` (module docstring) at ``altitude_m`` above ground."""
+    """The error system of ``gain`` (module docstring) at ``altitude_m`` above ground. If
+    ``system`` is a list, F, Q_g, Q_n and Q_m are appended to it (for a test)."""
     meta = gain.meta
     t = 1.0 / meta.rate_hz
     n, bs, n_p = gain.n_states, meta.block_size, gain.n_p
@@ -297,15 +314,20 @@ def build_error_model(
     q_n = np.zeros((nz, nz))
     gy = gain.Gamma_y
     q_n[:n, :n] = (gy * noise.variances(gain.n_y)) @ gy.T
+    if system is not None:
+        system += [f, q_g, q_n, q_m]
     (p_g, p_n, p_m), powers = lyap_discrete(f, [q_g, q_n, q_m])
     h = np.zeros((3, nz))
     h[:, :n] = gain.Z_map[:N_WIND]
     idx_zeta = np.array([j * bs + i for j in range(n_p) for i in wi], dtype=np.intp)
     idx_rb = block_rigid_body_indices(meta, n_p)
+    hph = (h @ p_g @ h.T, h @ p_n @ h.T, h @ p_m @ h.T)
+    f32 = np.float32
     return ErrorModel(
-        n=n, period_s=t, F=f, P_g=p_g, P_n=p_n, P_m=p_m, h=h, powers=tuple(powers), a_tau=a_tau,
+        n=n, period_s=t, F=f, P_g=p_g.astype(f32), P_n=p_n.astype(f32), P_m=p_m.astype(f32), h=h,
+        powers=tuple(powers), a_tau=a_tau,
         b_g=b_g, b_m=b_m, c_s=c_s, omega_c=wc, idx_zeta=idx_zeta, idx_rb=idx_rb,
-        idx_rb0=idx_rb[: bs - len(wi)], hph=(h @ p_g @ h.T, h @ p_n @ h.T, h @ p_m @ h.T),
+        idx_rb0=idx_rb[: bs - len(wi)], hph=hph,
     )  # fmt: skip
 
 

@@ -66,15 +66,18 @@ def test_expm_van_loan_and_lyapunov_against_scipy() -> None:
 
 
 def test_steady_state_equals_the_discrete_lyapunov_solution(gpc) -> None:
-    """P∞ (doubling, numpy) against scipy's solve_discrete_lyapunov of the same F and Q."""
-    m = build_error_model(gpc, SensorNoiseModel(), 76.0, 0.05)
-    q = m.P_g - m.F @ m.P_g @ m.F.T  # the Q the doubling summed (P = F P Fᵀ + Q)
-    ref = sl.solve_discrete_lyapunov(m.F, q)
-    assert np.abs(ref - m.P_g).max() <= 1e-10 * np.abs(ref).max()
-    for p in (m.P_g, m.P_n, m.P_m):
-        resid = m.F @ p @ m.F.T - p
-        assert np.all(np.linalg.eigvalsh(-resid) > -1e-12 * np.abs(p).max())  # Q ⪰ 0
-        assert np.all(np.linalg.eigvalsh(p) > -1e-10 * np.abs(p).max())  # P ⪰ 0
+    """P∞ (doubling, numpy; stored in float32) against scipy's solve_discrete_lyapunov of the
+    same F and Q (float32 rounding: 1e-6 of the largest entry)."""
+    system: list[np.ndarray] = []
+    m = build_error_model(gpc, SensorNoiseModel(), 76.0, 0.05, system)
+    f, qs = system[0], system[1:]
+    for p, q in zip((m.P_g, m.P_n, m.P_m), qs, strict=True):
+        ref = sl.solve_discrete_lyapunov(f, q)
+        assert np.abs(ref - p).max() <= 1e-6 * np.abs(ref).max()
+        assert np.all(np.linalg.eigvalsh(ref) > -1e-10 * np.abs(ref).max())  # P ⪰ 0
+    for k in (1, 2, 3, 25, 77, 1000):  # F^k from the stored powers
+        ref = np.linalg.matrix_power(f, k)
+        assert np.abs(m.power(k) - ref).max() <= 1e-5 * max(1.0, np.abs(ref).max())
 
 
 def test_dryden_lengths_and_shaping_match_mil_hdbk_1797() -> None:
@@ -134,7 +137,7 @@ def test_closed_form_equals_the_recursion_and_a_monte_carlo(nominal) -> None:
         z = m.F @ z + lq @ rng.standard_normal(z.shape)
         if k in (1, 10, 50, 150, 400):
             ref = r @ m.h @ p @ m.h.T @ r.T
-            np.testing.assert_allclose(sig, ref, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(sig, ref, rtol=1e-5, atol=1e-7)  # float32 pieces
             e = r @ m.h @ z
             mc = np.var(e, axis=1)
             assert np.all(np.abs(mc / np.diag(ref) - 1.0) < 5 * math.sqrt(2.0 / n_mc)), (k, mc, np.diag(ref))
