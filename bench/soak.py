@@ -99,7 +99,7 @@ class CsvTail:
                 self.max_abs_wind = max(self.max_abs_wind, w)
                 self.max_var = max(self.max_var, v)
             else:
-                key = p[8].split(":")[0]
+                key = p[8].rsplit(",", 3)[0].split(":")[0]  # (CSV v2: var_total_* after the reason)
                 self.reasons[key] = self.reasons.get(key, 0) + 1
 
 

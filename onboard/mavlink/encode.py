@@ -4,23 +4,41 @@ Frames are packed by pymavlink's ``ardupilotmega`` v2 dialect (always MAVLink 2,
 ``MAVLINK20`` says: that variable only matters to ``mavutil``) with a ``MAVLink`` object
 whose file is ``None``: nothing is written anywhere, the caller sends the bytes.
 
-WIND_COV (id 231) mapping, following the message definition:
+WIND_COV (id 231) mapping, following the message definition (common.xml: "despite the name,
+this message does not actually contain any covariances but instead variability and accuracy
+fields in terms of standard deviation (1-STD)"; every field below is in m/s but wind_alt):
 
 =================  =================================================================
 ``time_usec``      the estimate's time, µs since autopilot boot
 ``wind_x/y/z``     wind mean, NED (North, East, Down), m/s
-``horiz_accuracy`` 1-σ accuracy of the horizontal estimate: sqrt(var_n + var_e), the RMS
-                   of the horizontal error vector (m/s)
-``vert_accuracy``  1-σ accuracy of the vertical estimate: sqrt(var_d) (m/s)
+``horiz_accuracy`` "horizontal speed 1-STD accuracy". With the estimate's total error
+                   covariance P (``cov_total_ned_m2ps2``, issue #14): sqrt(λ_max(P_h)),
+                   P_h its 2×2 north-east block, i.e. the 1-σ of the horizontal error
+                   in its worst direction (the largest of u·P_h·u over unit vectors u).
+                   The definition names one number for a 2-D error; the worst direction
+                   is chosen because a consumer reads it as the 1-σ of any horizontal
+                   component (a crosswind, a headwind), and no component's 1-σ exceeds
+                   it (the per-axis σ_n, σ_e and the mean-direction sqrt(tr P_h / 2)
+                   are all ≤ it). Closed form of a symmetric 2×2 [[a, b], [b, c]]:
+                   λ_max = (a + c)/2 + sqrt(((a − c)/2)² + b²).
+                   Without a total covariance (``None``: a row that has none) the
+                   fallback is the parametric diagonal ``var_ned_m2ps2``, as before
+                   issue #14: sqrt(var_n + var_e), the RMS length of the horizontal
+                   error vector.
+``vert_accuracy``  "vertical speed 1-STD accuracy": sqrt(P_dd) of the total covariance,
+                   else (fallback) sqrt(var_d) of the parametric diagonal
 ``var_horiz``      "variability of wind in XY, 1-STD estimated from a 1 Hz low-passed
-``var_vert``       wind estimate": the *variability* of the wind (turbulence), not the
-                   uncertainty of the estimate. The filter does not estimate it, so the
-                   default is NaN ("unknown", as the definition allows); a caller that
-                   computes it (e.g. the RMS of the low-passed estimate about its running
-                   mean) passes it in. PX4 itself puts var_n + var_e there; we do not,
-                   since that is the accuracy, which has its own fields.
+``var_vert``       wind estimate" (m/s): the *variability* of the wind (turbulence), not
+                   the uncertainty of the estimate, which has its own fields above. The
+                   caller passes a 1-σ (the WIND_COV sink: sqrt of the turbulence
+                   estimate's variance per horizontal axis, and vertically); NaN
+                   ("unknown", as the definition allows) when there is none. PX4
+                   itself puts var_n + var_e there; we do not, since that is the
+                   accuracy.
 ``wind_alt``       altitude AMSL of the estimate, m (NaN if unknown)
 =================  =================================================================
+
+An accuracy whose variance is not finite or negative is 0, the definition's "unknown".
 
 ``wind_cov_message`` is the only place this mapping is written; ``encode_wind_cov``,
 :class:`Encoder` and the WIND_COV sink (``onboard.sinks.mavlink_sink``) all go through it.
@@ -35,6 +53,7 @@ wall clock (``now_unix_s``).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as _mav
@@ -104,20 +123,43 @@ def _accuracy_1sigma(var_m2ps2: float) -> float:
     return math.sqrt(var_m2ps2) if math.isfinite(var_m2ps2) and var_m2ps2 >= 0 else 0.0
 
 
+def horizontal_accuracy_1sigma(cov_ne_m2ps2: tuple[float, float, float, float]) -> float:
+    """sqrt(λ_max) of the 2×2 north-east block (P_nn, P_ne, P_en, P_ee), m/s: the 1-σ of the
+    horizontal error in its worst direction. λ_max of the symmetric part [[a, b], [b, c]],
+    b = (P_ne + P_en)/2: (a + c)/2 + hypot((a − c)/2, b) (the larger root of the
+    characteristic polynomial λ² − (a + c)λ + ac − b²). 0 ("unknown") when not finite."""
+    a, ne, en, c = (float(x) for x in cov_ne_m2ps2)
+    b = 0.5 * (ne + en)
+    return _accuracy_1sigma(0.5 * (a + c) + math.hypot(0.5 * (a - c), b))
+
+
+#: A 3×3 covariance as rows (a tuple of tuples or ``ndarray.tolist()``), m²/s².
+CovNed = Sequence[Sequence[float]]
+
+
 def wind_cov_message(
     *,
     time_boot_us: int,
     wind_ned_mps: tuple[float, float, float],
     var_ned_m2ps2: tuple[float, float, float],
+    cov_total_ned_m2ps2: CovNed | None = None,
     variability_horiz_mps: float = math.nan,
     variability_vert_mps: float = math.nan,
     wind_alt_msl_m: float = math.nan,
 ) -> _mav.MAVLink_wind_cov_message:
     """The pymavlink WIND_COV message object: the one place the field mapping (module
     docstring) is written down. Used by :func:`encode_wind_cov`, :class:`Encoder` and so
-    by the WIND_COV sink (``onboard.sinks.mavlink_sink``)."""
-    var_n, var_e, var_d = (float(v) for v in var_ned_m2ps2)
+    by the WIND_COV sink (``onboard.sinks.mavlink_sink``). The accuracies come from
+    ``cov_total_ned_m2ps2`` (3×3, NED) when given, else (fallback) from ``var_ned_m2ps2``."""
     wn, we, wd = (float(w) for w in wind_ned_mps)
+    if cov_total_ned_m2ps2 is not None:
+        (p_nn, p_ne, _), (p_en, p_ee, _), (_, _, p_dd) = cov_total_ned_m2ps2
+        horiz = horizontal_accuracy_1sigma((p_nn, p_ne, p_en, p_ee))
+        vert = _accuracy_1sigma(float(p_dd))
+    else:
+        var_n, var_e, var_d = (float(v) for v in var_ned_m2ps2)
+        horiz = _accuracy_1sigma(var_n + var_e)  # RMS length of the horizontal error vector
+        vert = _accuracy_1sigma(var_d)
     return _mav.MAVLink_wind_cov_message(
         max(int(time_boot_us), 0),
         wn,
@@ -126,8 +168,8 @@ def wind_cov_message(
         float(variability_horiz_mps),
         float(variability_vert_mps),
         float(wind_alt_msl_m),
-        _accuracy_1sigma(var_n + var_e),  # horiz_accuracy: RMS of the horizontal error vector
-        _accuracy_1sigma(var_d),  # vert_accuracy
+        horiz,  # horiz_accuracy
+        vert,  # vert_accuracy
     )
 
 
@@ -136,6 +178,7 @@ def encode_wind_cov(
     time_boot_us: int,
     wind_ned_mps: tuple[float, float, float],
     var_ned_m2ps2: tuple[float, float, float],
+    cov_total_ned_m2ps2: CovNed | None = None,
     sysid: int = 1,
     compid: int = MAV_COMP_ID_ONBOARD_COMPUTER,
     seq: int = 0,
@@ -144,13 +187,15 @@ def encode_wind_cov(
     wind_alt_msl_m: float = math.nan,
     signing: Signing | None = None,
 ) -> bytes:
-    """One WIND_COV frame (mapping in the module docstring). ``var_ned_m2ps2`` is the
-    diagonal of the estimate's covariance (N, E, D), m²/s²; a NaN variance gives an
+    """One WIND_COV frame (mapping in the module docstring). ``cov_total_ned_m2ps2`` is the
+    estimate's total error covariance (3×3, NED, m²/s²) or None; ``var_ned_m2ps2`` the
+    parametric diagonal (N, E, D), m²/s², the fallback without it; a NaN variance gives an
     accuracy of 0 ("unknown" in the definition)."""
     msg = wind_cov_message(
         time_boot_us=time_boot_us,
         wind_ned_mps=wind_ned_mps,
         var_ned_m2ps2=var_ned_m2ps2,
+        cov_total_ned_m2ps2=cov_total_ned_m2ps2,
         variability_horiz_mps=variability_horiz_mps,
         variability_vert_mps=variability_vert_mps,
         wind_alt_msl_m=wind_alt_msl_m,
@@ -264,6 +309,7 @@ class Encoder:
         time_boot_us: int,
         wind_ned_mps: tuple[float, float, float],
         var_ned_m2ps2: tuple[float, float, float],
+        cov_total_ned_m2ps2: CovNed | None = None,
         variability_horiz_mps: float = math.nan,
         variability_vert_mps: float = math.nan,
         wind_alt_msl_m: float = math.nan,
@@ -274,6 +320,7 @@ class Encoder:
             time_boot_us=time_boot_us,
             wind_ned_mps=wind_ned_mps,
             var_ned_m2ps2=var_ned_m2ps2,
+            cov_total_ned_m2ps2=cov_total_ned_m2ps2,
             variability_horiz_mps=variability_horiz_mps,
             variability_vert_mps=variability_vert_mps,
             wind_alt_msl_m=wind_alt_msl_m,

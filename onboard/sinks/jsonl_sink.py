@@ -1,18 +1,37 @@
-"""JSON-lines sink: one JSON object per row, same fields as the CSV plus the covariance.
+"""JSON-lines sink: one JSON object per row, the CSV's numbers plus the covariances.
 
-Keys: ``time_s`` (s since first sample), ``valid`` (bool), ``wind_n``, ``wind_e``,
-``wind_d`` (m/s, NED), ``var_n``, ``var_e``, ``var_d`` (m²/s²), ``reason`` (str),
-``cov_ned`` (3×3 list of lists, m²/s², NED) and ``parametric`` (bool; False = no
-parameter variance available, nominal filter). Since JSON-lines version 2 (issue #17 item 10),
-a valid row not from the airspeed gain alone (a no-airspeed fallback gain runs beside it) also
-has ``airspeed`` ("ok", "none", "stale", "stuck", "implausible": the airspeed's status) and
-``gain`` ("airspeed", "no-airspeed", "blend": the filter the row is from); a row without them
-is from the airspeed gain with a good airspeed, or from a run without a fallback (version 1).
+The version of a line is its set of keys (there is no version key); :func:`parse_jsonl_line`
+reads versions 1, 2 and 3.
+
+Version 1 keys: ``time_s`` (s since first sample), ``valid`` (bool), ``wind_n``, ``wind_e``,
+``wind_d`` (m/s, NED), ``var_n``, ``var_e``, ``var_d`` (m²/s², the parametric variance: the
+diagonal of ``cov_ned``), ``reason`` (str), ``cov_ned`` (3×3 list of lists, m²/s², NED: the
+*parametric* covariance, the spread of the estimate due to the airframe's parameter
+uncertainty only, gPC) and ``parametric`` (bool; False = no parameter variance available,
+nominal filter: its zeros mean "not computed").
+
+Version 2 (issue #17 item 10): a valid row not from the airspeed gain alone (a no-airspeed
+fallback gain runs beside it) also has ``airspeed`` ("ok", "none", "stale", "stuck",
+"implausible": the airspeed's status) and ``gain`` ("airspeed", "no-airspeed", "blend": the
+filter the row is from); a row without them is from the airspeed gain with a good airspeed,
+or from a run without a fallback (so a version-2 line without them reads as version 1's).
+
+Version 3 (issue #14): every line also has
+``cov_total`` (3×3, m²/s², NED: the *total* error covariance of the wind estimate,
+noise-driven + parametric, ``EstimateRow.cov_total_ned``: the error bar to read the estimate
+with; ``null`` when the row has none, a ``null`` entry where a number is not finite),
+``cov_parametric`` (3×3, m²/s², the same numbers as ``cov_ned``, which stays for version-2
+readers), ``turb_var_horiz`` and ``turb_var_vert`` (m²/s²: the turbulence estimate, the
+wind's variance about its mean per horizontal axis and vertically; ``null`` when not
+estimated). A version-1 or version-2 line reads back with ``cov_total_ned`` and the
+turbulence None. An invalid "converging: σ_h …" row keeps the filter's wind and covariances
+(what the filter says, not a promise).
 
 Non-finite numbers (invalid rows) are written as JSON ``null`` so that every line is strict
-JSON; readers map null back to NaN (:func:`parse_jsonl_line` does). Floats use Python's
-shortest round-trip text. Each line (a replay: each burst) is one unbuffered write of whole
-lines: a full disk leaves the file ending at the last whole line.
+JSON; readers map null back to NaN (:func:`parse_jsonl_line` does; a ``null`` turbulence
+reads back as None). Floats use Python's shortest round-trip text. Each line (a replay: each
+burst) is one unbuffered write of whole lines: a full disk leaves the file ending at the
+last whole line.
 """
 
 from __future__ import annotations
@@ -29,35 +48,55 @@ from onboard.rows import EstimateRow
 from onboard.sinks.base import LineOutput
 
 _NUM_KEYS = ("wind_n", "wind_e", "wind_d", "var_n", "var_e", "var_d")
+_isfinite = math.isfinite
 
 
-def _num(x: float) -> float | None:
+def _num(x: float | None) -> float | None:
+    if x is None:
+        return None
     x = float(x)
-    return x if math.isfinite(x) else None
+    return x if _isfinite(x) else None
+
+
+def _matrix(c: np.ndarray) -> list[list[float | None]]:
+    """A 3×3 array as lists of Python floats, None where not finite."""
+    return [[x if _isfinite(x) else None for x in r] for r in c.tolist()]
 
 
 def row_to_json_dict(row: EstimateRow) -> dict[str, Any]:
-    w, v = row.wind_ned_mps, row.var_ned_m2ps2
+    """The JSON object of one row (version 3; the module docstring lists the keys)."""
+    w, v = row.wind_ned_mps.tolist(), row.var_ned_m2ps2.tolist()
+    cov = _matrix(row.cov_ned)
+    total = row.cov_total_ned
     return {
         "time_s": row.time_s,
         "valid": row.valid,
         "wind_n": _num(w[0]), "wind_e": _num(w[1]), "wind_d": _num(w[2]),
         "var_n": _num(v[0]), "var_e": _num(v[1]), "var_d": _num(v[2]),
         "reason": row.reason,
-        "cov_ned": [[_num(c) for c in r] for r in row.cov_ned],
+        "cov_ned": cov,
         "parametric": row.parametric,
+        "cov_total": None if total is None else _matrix(total),
+        "cov_parametric": cov,
+        "turb_var_horiz": _num(row.turb_var_horiz_m2ps2),
+        "turb_var_vert": _num(row.turb_var_vert_m2ps2),
         **({} if row.airspeed is None else {"airspeed": row.airspeed, "gain": row.gain}),
-    }
+    }  # fmt: skip
 
 
 def parse_jsonl_line(line: str) -> EstimateRow:
-    """Inverse of the sink's encoding (null → NaN)."""
+    """Inverse of the sink's encoding (null → NaN; a null turbulence → None), for lines of
+    versions 1, 2 and 3 (a line without ``cov_total`` gives ``cov_total_ned`` None)."""
     d = json.loads(line)
 
     def f(x: Any) -> float:
         return math.nan if x is None else float(x)
 
+    def opt(x: Any) -> float | None:
+        return None if x is None else float(x)
+
     cov = np.array([[f(c) for c in r] for r in d["cov_ned"]])
+    total = d.get("cov_total")
     return EstimateRow(
         time_s=d["time_s"],
         valid=d["valid"],
@@ -68,6 +107,9 @@ def parse_jsonl_line(line: str) -> EstimateRow:
         parametric=d["parametric"],
         airspeed=d.get("airspeed"),
         gain=d.get("gain"),
+        cov_total_ned=None if total is None else np.array([[f(c) for c in r] for r in total]),
+        turb_var_horiz_m2ps2=opt(d.get("turb_var_horiz")),
+        turb_var_vert_m2ps2=opt(d.get("turb_var_vert")),
     )
 
 

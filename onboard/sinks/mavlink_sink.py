@@ -10,23 +10,30 @@ WIND_COV field    value
 time_usec         ``row.time_usec`` (µs since autopilot boot: the estimator sets it from the
                   autopilot's sample time), else ``round(row.time_s · 1e6)``
 wind_x/y/z        mean wind N, E, D (m/s): the definition's x/y/z are NED
-horiz_accuracy    sqrt(var_n + var_e) (m/s): 1-σ of the horizontal estimate (RMS length of
-                  the horizontal error vector) from parametric uncertainty
-vert_accuracy     sqrt(var_d) (m/s): 1-σ of the vertical estimate
-var_horiz         NaN: the definition's "variability of wind in XY, 1-STD estimated from a
-var_vert          1 Hz lowpassed wind estimate" (turbulence), which the filter does not
-                  estimate; NaN is the definition's "unknown"
+horiz_accuracy    sqrt(λ_max) of the north-east block of ``row.cov_total_ned`` (m/s): the
+                  1-σ of the horizontal error in its worst direction, from the *total*
+                  error covariance (noise-driven + parametric, issue #14; why the worst
+                  direction: onboard.mavlink.encode). Fallback for a row without a total
+                  covariance (``cov_total_ned`` None): the parametric variance as before,
+                  sqrt(var_n + var_e)
+vert_accuracy     sqrt(P_dd) of ``row.cov_total_ned`` (m/s); fallback sqrt(var_d)
+var_horiz         sqrt(``row.turb_var_horiz_m2ps2``), sqrt(``row.turb_var_vert_m2ps2``)
+var_vert          (m/s): the turbulence estimate as the definition's "variability of wind
+                  in XY [Z], 1-STD" (the field is a standard deviation in m/s despite its
+                  name); NaN ("unknown") when the row has no turbulence estimate
 wind_alt          ``row.alt_msl_m`` (m, AMSL), NaN when unknown: on a live link the estimator
                   sets it from GLOBAL_POSITION_INT.alt (mm) through the local frame's
                   z (Estimator.amsl_of_z0_m); a replay leaves it NaN (there
                   GLOBAL_POSITION_INT is counted only, never built, for speed)
 ================  =========================================================================
 
-For a nominal filter (``row.parametric`` False) the variances are 0 ("not computed"), so the
-accuracies are 0, which the definition reads as "unknown".
+For a nominal filter (``row.parametric`` False) without a total covariance the variances are
+0 ("not computed"), so the accuracies are 0, which the definition reads as "unknown"; a
+non-finite total covariance gives 0 too.
 
 Invalid rows are **not sent** (counted in ``skipped_invalid``): a ground station then keeps
-showing the last valid wind rather than NaN.
+showing the last valid wind rather than NaN. That includes the "converging: σ_h …" rows,
+which carry a wind and a covariance but are not yet a promise.
 
 Default source ids: sysid 1, compid 191 (MAV_COMP_ID_ONBOARD_COMPUTER): QGroundControl shows
 the wind of messages whose sysid is the vehicle's, whatever the compid.
@@ -73,13 +80,24 @@ def load_signing_key(spec: str | bytes) -> bytes:
     return load_key(spec, "signing key")
 
 
+def _sigma(var_m2ps2: float | None) -> float:
+    """sqrt of a variance (m²/s² -> m/s); NaN (WIND_COV's "unknown") for None, NaN or < 0."""
+    if var_m2ps2 is None or not var_m2ps2 >= 0.0:
+        return math.nan
+    return math.sqrt(var_m2ps2)
+
+
 def wind_cov_arguments(row: EstimateRow) -> dict[str, Any]:
     """The encoder's arguments for a (valid) row (see the module table)."""
     time_usec = row.time_usec if row.time_usec is not None else round(row.time_s * 1e6)
+    total = row.cov_total_ned
     return {
         "time_boot_us": max(int(time_usec), 0),
-        "wind_ned_mps": tuple(float(w) for w in row.wind_ned_mps),
-        "var_ned_m2ps2": tuple(float(v) for v in row.var_ned_m2ps2),
+        "wind_ned_mps": tuple(row.wind_ned_mps.tolist()),
+        "var_ned_m2ps2": tuple(row.var_ned_m2ps2.tolist()),
+        "cov_total_ned_m2ps2": None if total is None else total.tolist(),
+        "variability_horiz_mps": _sigma(row.turb_var_horiz_m2ps2),
+        "variability_vert_mps": _sigma(row.turb_var_vert_m2ps2),
         "wind_alt_msl_m": math.nan if row.alt_msl_m is None else float(row.alt_msl_m),
     }
 

@@ -1,29 +1,50 @@
-"""rerun sink (rerun-sdk 0.41): an ``.rrd`` file, a spawned viewer, a viewer to connect to,
-or a gRPC server a viewer connects to. ``rerun`` is imported only when a sink is created.
+"""rerun sink (rerun-sdk >= 0.41; 0.47 here): an ``.rrd`` file, a spawned viewer, a viewer to
+connect to, or a gRPC server a viewer connects to. ``rerun`` is imported only when a sink is
+created.
 
 Entities, on the timeline ``time`` (a duration, seconds since the first sample):
 
-====================================  ==========================================  ==========
-entity                                 content                                    rows
-====================================  ==========================================  ==========
-``wind/n``, ``wind/e``, ``wind/d``     mean wind, NED (m/s)                        valid rows
-``wind/{c}_plus2sigma``,               mean ± 2·sqrt(var) (m/s)                    valid rows
-``wind/{c}_minus2sigma``
-``validity``                           1.0 valid / 0.0 invalid                     every row
-``validity/reason``                    TextLog when the reason changes             changes
-``track/position``                     Points3D, vehicle NED position (m)          rows with a
-                                                                                  position
-``track/wind``                         Arrows3D at the position, wind × scale     valid rows
-                                                                                  with a position,
-                                                                                  ≥ arrow_period_s
-                                                                                  apart
-====================================  ==========================================  ==========
+======================================  =========================================  ===========
+entity                                  content                                    rows
+======================================  =========================================  ===========
+``wind/n``, ``wind/e``, ``wind/d``      mean wind, NED (m/s)                       valid rows
+``wind/{c}_total_plus2sigma``,          mean ± 2·sqrt(var_total): the band of the  valid rows
+``wind/{c}_total_minus2sigma``          *total* error covariance (noise-driven +   with a total
+                                        parametric, issue #14), the error bar      covariance
+``wind/{c}_plus2sigma``,                mean ± 2·sqrt(var): the *parametric* band  valid rows
+``wind/{c}_minus2sigma``                (parameter uncertainty only, gPC)
+``turbulence/sigma_horiz``,             the turbulence estimate as a 1-σ (m/s):    rows with a
+``turbulence/sigma_vert``               sqrt(turb_var_horiz), sqrt(turb_var_vert)  turbulence
+                                                                                   estimate
+``validity``                            1.0 valid / 0.0 invalid                    every row
+``validity/reason``                     TextLog when the reason changes            changes
+``track/position``                      Points3D, vehicle NED position (m)         rows with a
+                                                                                   position
+``track/wind``                          Arrows3D at the position, wind × scale     valid rows
+                                                                                   with a
+                                                                                   position,
+                                                                                   ≥ arrow_period_s
+                                                                                   apart
+======================================  =========================================  ===========
+
+The wind series are drawn for valid rows only (an invalid "converging: σ_h …" row is not
+drawn: it is not a promise); the first invalid row after valid ones logs a ``Clear`` of each
+wind series drawn since the last one, so rerun breaks the lines there.
 
 The 3D view shows the whole track (visible time range from −∞ to the cursor) in NED
 (``ViewCoordinates.FRD`` on ``track``: x north/forward, y east/right, z down).
 
-Blueprint: three time-series views (N, E, D, each mean with ±2σ lines), the 3D track with
-wind arrows, and the validity view.
+Blueprint: three time-series views (N, E, D, each mean with the total and the parametric
+±2σ lines), the 3D track with wind arrows, the turbulence σ and the validity view.
+
+Cost: rows are buffered and sent as columns (``RecordingStream.send_columns``, one call per
+entity) every ``batch_rows`` rows or once ``flush_period_s`` of wall clock has passed since
+the last send (checked at each row; ``close`` sends the rest). Measured with rerun 0.47 on
+5 000 rows into a file: one ``rr.log`` per entity and row cost 827 µs per row for the eleven
+entities before issue #14 (about 45 µs a call); batched, the 21 entities cost 25 µs per row
+in batches of 256 (a replay) and 370 µs per row in batches of 10 (a live link at 50 Hz,
+flushed every 0.2 s: a send costs ~0.2 ms whatever its length). A live viewer sees the
+rows at most ``flush_period_s`` late while rows arrive.
 
 Any server we start binds 127.0.0.1: ``serve`` uses ``GrpcServerSink(bind_ip="127.0.0.1")``
 (rerun's default is 0.0.0.0) and ``spawn`` starts the viewer itself with ``--bind 127.0.0.1``
@@ -31,7 +52,7 @@ Any server we start binds 127.0.0.1: ``serve`` uses ``GrpcServerSink(bind_ip="12
 viewer's port, because ``connect_grpc`` with no viewer raises nothing and then delays exit by
 about 10 s.
 
-``rerun.dataframe`` is gone in 0.41; :func:`read_rrd_entity_counts` reads a file back with
+``rerun.dataframe`` is gone since 0.41; :func:`read_rrd_entity_counts` reads a file back with
 ``rerun.chunk.RrdReader``.
 """
 
@@ -44,10 +65,13 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
+
+import numpy as np
 
 from onboard.errors import ConfigError, ConnectionError_, missing_dependency
 from onboard.rows import EstimateRow
@@ -59,7 +83,11 @@ APPLICATION_ID = "windgpc"
 DEFAULT_VIEWER_PORT = 9876
 _COMPONENTS = ("n", "e", "d")
 _COLORS = {"n": (31, 119, 180), "e": (44, 160, 44), "d": (214, 39, 40)}
-_WIND_SERIES = tuple(f"wind/{c}{s}" for c in _COMPONENTS for s in ("", "_plus2sigma", "_minus2sigma"))
+_PARAMETRIC_BAND = ("_plus2sigma", "_minus2sigma")
+_TOTAL_BAND = ("_total_plus2sigma", "_total_minus2sigma")
+_WIND_SERIES = tuple(f"wind/{c}{s}" for c in _COMPONENTS for s in ("", *_PARAMETRIC_BAND))
+_TOTAL_SERIES = tuple(f"wind/{c}{s}" for c in _COMPONENTS for s in _TOTAL_BAND)
+_TURBULENCE = ("turbulence/sigma_horiz", "turbulence/sigma_vert")
 
 
 def _import_rerun() -> ModuleType:
@@ -71,14 +99,15 @@ def _import_rerun() -> ModuleType:
 
 
 def make_blueprint() -> rrb.Blueprint:
-    """N/E/D time series with ±2σ, the 3D track with wind arrows, validity."""
+    """N/E/D time series with the total and parametric ±2σ, the 3D track with wind arrows,
+    the turbulence σ, validity."""
     import rerun.blueprint as rrb
 
     series = [
         rrb.TimeSeriesView(
             origin="wind",
-            contents=[f"wind/{c}", f"wind/{c}_plus2sigma", f"wind/{c}_minus2sigma"],
-            name=f"wind {c.upper()} (m/s) ± 2σ",
+            contents=[f"wind/{c}", *(f"wind/{c}{s}" for s in (*_TOTAL_BAND, *_PARAMETRIC_BAND))],
+            name=f"wind {c.upper()} (m/s) ± 2σ total, parametric",
         )
         for c in _COMPONENTS
     ]
@@ -93,8 +122,9 @@ def make_blueprint() -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.Spatial3DView(origin="track", name="track (NED) and wind",
                                   time_ranges=whole_track),
+                rrb.TimeSeriesView(origin="turbulence", name="turbulence σ (m/s)"),
                 rrb.TimeSeriesView(origin="validity", name="validity (1 = valid)"),
-                row_shares=[3, 1],
+                row_shares=[3, 1, 1],
             ),
             column_shares=[1, 1],
         ),
@@ -115,17 +145,38 @@ def _wait_listening(host: str, port: int, timeout_s: float) -> bool:
 
 
 class RerunSink:
-    """Logs rows to a rerun RecordingStream. Create with one of the class methods."""
+    """Logs rows to a rerun RecordingStream, in batches (module docstring: Cost). Create with
+    one of the class methods. ``batch_rows`` and ``flush_period_s`` (wall clock, ``clock``)
+    say when the buffered rows are sent."""
 
     def __init__(self, rec: Any, *, arrow_scale_m_per_mps: float = 5.0,
-                 arrow_period_s: float = 2.0, description: str = "") -> None:
+                 arrow_period_s: float = 2.0, description: str = "", batch_rows: int = 256,
+                 flush_period_s: float = 0.2,
+                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+        if batch_rows < 1 or not flush_period_s >= 0.0:
+            raise ConfigError(f"bad rerun batching: batch_rows {batch_rows} (>= 1), "
+                              f"flush_period_s {flush_period_s} (>= 0)")
         self._rr = _import_rerun()
         self._rec = rec
         self._arrow_scale = float(arrow_scale_m_per_mps)
         self._arrow_period_s = float(arrow_period_s)
+        self._batch_rows = int(batch_rows)
+        self._flush_period_s = float(flush_period_s)
+        self._clock = clock
+        self._last_send = clock()
         self._last_arrow_t = -math.inf
         self._last_reason = ""
         self._series_drawn = False  # a wind value logged since the last Clear
+        self._total_drawn = False  # a total-band value logged since the last Clear
+        # The buffer: entity -> (times, values) of scalars; entity -> times of Clears; the
+        # reason transitions, the positions and the arrows.
+        self._scalars: dict[str, tuple[list[float], list[float]]] = {
+            p: ([], []) for p in ("validity", *_WIND_SERIES, *_TOTAL_SERIES, *_TURBULENCE)}
+        self._clears: dict[str, list[float]] = {p: [] for p in (*_WIND_SERIES, *_TOTAL_SERIES)}
+        self._texts: tuple[list[float], list[str], list[str]] = ([], [], [])
+        self._positions: tuple[list[float], list[list[float]]] = ([], [])
+        self._arrows: tuple[list[float], list[list[float]], list[list[float]]] = ([], [], [])
+        self._buffered = 0
         self.uri = ""
         self._closed = False
         self.description = description
@@ -194,60 +245,124 @@ class RerunSink:
         sign = {"plus": "+", "minus": "−"}
         for c in _COMPONENTS:
             color = _COLORS[c]
-            faint = (*color, 110)
             rec.log(f"wind/{c}", rr.SeriesLines(colors=[color], names=[f"w_{c}"],
                                                 widths=[2.0]), static=True)
             for side in ("plus", "minus"):
+                rec.log(f"wind/{c}_total_{side}2sigma",
+                        rr.SeriesLines(colors=[(*color, 170)], widths=[1.5],
+                                       names=[f"w_{c} {sign[side]}2σ total"]), static=True)
                 rec.log(f"wind/{c}_{side}2sigma",
-                        rr.SeriesLines(colors=[faint], names=[f"w_{c} {sign[side]}2σ"],
-                                       widths=[1.0]), static=True)
+                        rr.SeriesLines(colors=[(*color, 90)], widths=[1.0],
+                                       names=[f"w_{c} {sign[side]}2σ parametric"]), static=True)
+        for path, name, color in ((_TURBULENCE[0], "σ_u = σ_v (horizontal)", (148, 103, 189)),
+                                  (_TURBULENCE[1], "σ_w (vertical)", (140, 86, 75))):
+            rec.log(path, rr.SeriesLines(colors=[color], names=[name]), static=True)
         rec.log("validity", rr.SeriesLines(colors=[(120, 120, 120)], names=["valid"]),
                 static=True)
 
     def write(self, row: EstimateRow) -> None:
+        """Buffer the row's values (the module table); send the buffer when it is due."""
         if self._closed:
             raise ValueError("RerunSink is closed")
-        rr, rec = self._rr, self._rec
-        rec.set_time("time", duration=row.time_s)
-        rec.log("validity", rr.Scalars(1.0 if row.valid else 0.0))
+        t = row.time_s
+        sc = self._scalars
+        v_t, v_x = sc["validity"]
+        v_t.append(t)
+        v_x.append(1.0 if row.valid else 0.0)
         reason = "" if row.valid else row.reason
         if reason != self._last_reason:  # log transitions only
-            if reason:
-                rec.log("validity/reason", rr.TextLog(reason, level="WARN"))
-            else:
-                rec.log("validity/reason", rr.TextLog("valid", level="INFO"))
+            self._texts[0].append(t)
+            self._texts[1].append(reason or "valid")
+            self._texts[2].append("WARN" if reason else "INFO")
             self._last_reason = reason
         if row.valid:
+            wind = row.wind_ned_mps.tolist()
+            var = row.var_ned_m2ps2.tolist()
+            total = row.cov_total_ned
+            var_total = None if total is None else total.diagonal().tolist()
             for k, c in enumerate(_COMPONENTS):
-                mean = float(row.wind_ned_mps[k])
-                two_sigma = 2.0 * math.sqrt(max(float(row.var_ned_m2ps2[k]), 0.0))
-                rec.log(f"wind/{c}", rr.Scalars(mean))
-                rec.log(f"wind/{c}_plus2sigma", rr.Scalars(mean + two_sigma))
-                rec.log(f"wind/{c}_minus2sigma", rr.Scalars(mean - two_sigma))
+                mean = wind[k]
+                two_sigma = 2.0 * math.sqrt(max(var[k], 0.0))  # (a NaN variance stays NaN)
+                for suffix, value in (("", mean), ("_plus2sigma", mean + two_sigma),
+                                      ("_minus2sigma", mean - two_sigma)):
+                    ts, xs = sc[f"wind/{c}{suffix}"]
+                    ts.append(t)
+                    xs.append(value)
+                if var_total is not None:
+                    two_total = 2.0 * math.sqrt(max(var_total[k], 0.0))
+                    for suffix, value in (("_total_plus2sigma", mean + two_total),
+                                          ("_total_minus2sigma", mean - two_total)):
+                        ts, xs = sc[f"wind/{c}{suffix}"]
+                        ts.append(t)
+                        xs.append(value)
             self._series_drawn = True
+            self._total_drawn = self._total_drawn or var_total is not None
         elif self._series_drawn:
             # The first invalid row after valid ones: a Clear of each wind series (rerun draws
             # a cleared stretch of a time series as a gap; the static styles stay), so an
             # invalid stretch (a turn, an outage) is not drawn as a straight line of estimates.
-            clear = rr.Clear(recursive=False)
-            for path in _WIND_SERIES:
-                rec.log(path, clear)
-            self._series_drawn = False
+            for path in _WIND_SERIES + (_TOTAL_SERIES if self._total_drawn else ()):
+                self._clears[path].append(t)
+            self._series_drawn = self._total_drawn = False
+        for path, var_turb in zip(_TURBULENCE, (row.turb_var_horiz_m2ps2, row.turb_var_vert_m2ps2)):
+            if var_turb is not None and var_turb >= 0.0:  # (False for NaN)
+                ts, xs = sc[path]
+                ts.append(t)
+                xs.append(math.sqrt(var_turb))
         if row.position_ned_m is not None:
-            pos = [float(v) for v in row.position_ned_m]
-            rec.log("track/position", rr.Points3D([pos], radii=[0.5]))
-            if row.valid and row.time_s - self._last_arrow_t >= self._arrow_period_s:
-                vec = [float(v) * self._arrow_scale for v in row.wind_ned_mps]
-                rec.log("track/wind", rr.Arrows3D(origins=[pos], vectors=[vec]))
-                self._last_arrow_t = row.time_s
+            pos = row.position_ned_m.tolist()
+            self._positions[0].append(t)
+            self._positions[1].append(pos)
+            if row.valid and t - self._last_arrow_t >= self._arrow_period_s:
+                self._arrows[0].append(t)
+                self._arrows[1].append(pos)
+                self._arrows[2].append([w * self._arrow_scale for w in row.wind_ned_mps.tolist()])
+                self._last_arrow_t = t
         self.rows_written += 1
+        self._buffered += 1
+        if self._buffered >= self._batch_rows or self._clock() - self._last_send >= self._flush_period_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the buffered rows (one ``send_columns`` per entity with data) and empty it."""
+        rr, rec = self._rr, self._rec
+
+        def send(path: str, times: list[float], columns: Any) -> None:
+            rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=np.array(times))],
+                             columns=columns)  # (an array: converted at once, a list per element)
+
+        for path, (ts, xs) in self._scalars.items():
+            if ts:
+                send(path, ts, rr.Scalars.columns(scalars=np.array(xs)))
+                ts.clear()
+                xs.clear()
+        for path, ts in self._clears.items():
+            if ts:
+                send(path, ts, rr.Clear.columns(is_recursive=[False] * len(ts)))
+                ts.clear()
+        tt, text, level = self._texts
+        if tt:
+            send("validity/reason", tt, rr.TextLog.columns(text=text, level=level))
+        tp, pos = self._positions
+        if tp:
+            send("track/position", tp, rr.Points3D.columns(positions=pos, radii=[0.5] * len(tp)))
+        ta, origins, vectors = self._arrows
+        if ta:
+            send("track/wind", ta, rr.Arrows3D.columns(origins=origins, vectors=vectors))
+        for buf in (*self._texts, *self._positions, *self._arrows):
+            buf.clear()
+        self._buffered = 0
+        self._last_send = self._clock()
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        self._rec.flush()
-        self._rec.disconnect()
+        try:
+            self.flush()
+        finally:
+            self._rec.flush()
+            self._rec.disconnect()
 
     def __enter__(self) -> RerunSink:
         return self

@@ -35,7 +35,7 @@ gain = tp.gain
 
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
-HEADER = "time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason"
+HEADER = "time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason,var_total_n,var_total_e,var_total_d"  # CSV v2
 HEAVY = ("scipy", "cvxpy", "offline_synth", "sitl", "rerun", "mavsdk", "pyulog")
 
 

@@ -35,7 +35,7 @@ def _documented(text: str) -> dict[str, float]:
 def _default(name: str) -> float:
     """The estimator's default of a settings key, in the key's unit (degrees for *_deg/_dps)."""
     cfg = estimator_config(EstimatorSettings())
-    for obj in (cfg, cfg.envelope, cfg.health):
+    for obj in (cfg, cfg.envelope, cfg.health, cfg.uncertainty):
         for attr in (name, name.replace("_deg", "_rad").replace("_dps", "_radps")):
             if hasattr(obj, attr):
                 v = float(getattr(obj, attr))

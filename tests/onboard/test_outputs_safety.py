@@ -153,7 +153,7 @@ def test_disk_full_mid_run_leaves_whole_lines_and_a_summary(tmp_path: Path, box1
             assert s["exit_status"] == 6
             if flag == "--out":
                 assert lines[0].startswith("time_s,valid,")
-                assert all(len(x.split(",")) == 9 for x in lines[1:])
+                assert all(len(x.split(",")) == 12 for x in lines[1:])  # CSV v2
                 rows = len(lines) - 1
             else:
                 for x in lines:

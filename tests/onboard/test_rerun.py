@@ -94,6 +94,10 @@ def test_replay_rerun_file_reads_back(tmp_path: Path, nominal_gain_path: Path, g
     assert clears  # the turn
     expected = {f"wind/{c}{s}": len(valid) + len(clears)
                 for c in "ned" for s in ("", "_plus2sigma", "_minus2sigma")}
+    # the total ±2σ band (issue #14): every valid row has a total covariance; the turbulence σ
+    expected |= {f"wind/{c}_total{s}": len(valid) + len(clears)
+                 for c in "ned" for s in ("_plus2sigma", "_minus2sigma")}
+    expected |= {f"turbulence/sigma_{a}": len(valid) for a in ("horiz", "vert")}
     expected |= {"validity": len(ref), "validity/reason": len(transitions),
                  "track/position": len(with_pos), "track/wind": len(arrows)}
     assert {k: len(v) for k, v in ents.items()} == expected

@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.errors import ConfigError, ConnectionError_
 from onboard.rows import EstimateRow
 from onboard.sinks import CSV_HEADER, CsvSink, FanOut, JsonlSink, Sink
+from onboard.sinks.csv_sink import CSV_HEADER_V1
 from onboard.sinks.jsonl_sink import parse_jsonl_line
 from onboard.sinks.mavlink_sink import MavlinkWindCovSink
 
@@ -56,7 +57,7 @@ def test_csv_header_and_exact_round_trip(tmp_path: Path) -> None:
         for r in rows:
             sink.write(r)
     lines = path.read_text().splitlines()
-    assert lines[0] == "time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason"
+    assert lines[0] == "time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason,var_total_n,var_total_e,var_total_d"
     assert tuple(lines[0].split(",")) == CSV_HEADER
     parsed = list(csv.DictReader(io.StringIO(path.read_text())))
     assert len(parsed) == len(rows)
@@ -112,7 +113,8 @@ def test_jsonl_strict_json_and_round_trip(tmp_path: Path) -> None:
     sink.close()
     for r, line in zip(rows, lines, strict=True):
         d = json.loads(line, parse_constant=no_nan)
-        assert set(d) == {*CSV_HEADER, "cov_ned", "parametric"}
+        assert set(d) == {*CSV_HEADER_V1, "cov_ned", "parametric", "cov_total", "cov_parametric",
+                          "turb_var_horiz", "turb_var_vert"}  # JSON lines v3
         assert d["valid"] is r.valid and d["parametric"] is r.parametric
         back = parse_jsonl_line(line)
         assert back.time_s == r.time_s and back.reason == r.reason

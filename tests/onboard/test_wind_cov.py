@@ -221,8 +221,12 @@ def test_replay_wind_cov_reaches_a_mavutil_receiver(ids: tuple[str, ...], flight
         assert abs(m.time_usec - (float(row["time_s"]) + boot0_s) * 1e6) <= 1.0
         assert (m.wind_x, m.wind_y, m.wind_z) == tuple(pytest.approx(float(row[c]), **F32)
                                                        for c in ("wind_n", "wind_e", "wind_d"))
-        # Nominal gain: variance 0 ("not computed") -> accuracy 0 ("unknown").
-        assert m.horiz_accuracy == 0.0 and math.isnan(m.var_horiz)
+        # The total 1-σ (issue #14): vertical sqrt(var_total_d); horizontal the worst direction's,
+        # between the larger axis's σ and sqrt of the sum; var_horiz the turbulence σ (finite).
+        vn, ve, vd = (float(row[f"var_total_{c}"]) for c in "ned")
+        assert m.vert_accuracy == pytest.approx(math.sqrt(vd), **F32)
+        assert math.sqrt(max(vn, ve)) * (1 - 1e-6) <= m.horiz_accuracy <= math.sqrt(vn + ve) * (1 + 1e-6)
+        assert math.isfinite(m.var_horiz) and math.isfinite(m.var_vert)
 
 
 @pytest.mark.network
