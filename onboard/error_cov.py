@@ -8,13 +8,20 @@ constant F and Q within a straight segment, so its covariance has a closed form 
 with P_s the covariance at the segment's start. The wind error's covariance, in the segment's
 track frame, plus the model-error floor, rotated to NED::
 
-    Σ_k = R_z(ψ_s) [ H P∞ Hᵀ + κ² G_k (P_s − P∞) G_kᵀ + Σ_floor ] R_z(ψ_s)ᵀ,   G_k = H F^k
+    Σ_k = R_z(ψ_s) [ H P∞ Hᵀ + K G_k (P_s − P∞) G_kᵀ K + Σ_floor ] R_z(ψ_s)ᵀ,   G_k = H F^k
 
 G_k is advanced every ``update_every_steps`` steps (G ← G F^N) and Σ held between updates: the
-transient only decays, so holding it is conservative, and a step costs a counter. κ
-(``transient_inflation``) and the floor are the bench-calibrated terms (bench/calibration.py):
+transient only decays, so holding it is conservative, and a step costs a counter.
+K = diag(κ_h, κ_h, κ_v) (``transient_inflation_h``, ``_v``) and the floor are the empirical
+terms:
 
     Σ_floor = diag(a_h² + b_h² σ_w², a_h² + b_h² σ_w², a_v² + b_v² σ_w²)
+
+fitted (coverage of ±1σ and ±2σ per turbulence level and component, with the horizontal RMS
+of all valid rows in moderate turbulence held ≤ 0.42 m/s) on 24 training flights of 180 s
+(`passes` and `box`, seeds 900-902, θ drawn from Table 5, none to severe turbulence) that the
+calibration bench (bench/calibration.py, seeds 1000+) does not fly: K = diag(1.36, 1.36, 0.85),
+a_h = 0.014, b_h = 0.033, a_v = 0.015 m/s, b_v = 0.37 (per m/s of σ_w).
 
 (the θ bias beyond the gain's own gPC variance, the actuator and pitch-trim referencing of the
 vertical, and the ZOH/Galerkin residuals the error model drops). The row's total covariance is
@@ -58,13 +65,18 @@ class UncertaintyConfig:
 
     noise: SensorNoiseModel = field(default_factory=SensorNoiseModel)
     turbulence: TurbulenceConfig = field(default_factory=TurbulenceConfig)
-    prior_wind_sigma_mps: float = 10.0  # σ₀ of the unknown mean wind at the start
+    prior_wind_sigma_mps: float = 10.0  # σ₀ of the unknown mean wind at the start (no airspeed)
+    # With an airspeed at the start, the filter's mean wind starts at the wind triangle (air
+    # velocity along the trim's direction): its error is the gust less the low-passed part, the
+    # airspeed's noise and V times the sideslip's and α's error (this 1-σ, rad: 2°)
+    triangle_angle_sigma_rad: float = 0.035
     mean_wind_walk_m2ps3: float = 1e-3  # q_m: the mean wind's random walk
-    floor_h_mps: float = 0.06  # a_h
-    floor_h_per_turb: float = 0.05  # b_h (per m/s of σ_w)
-    floor_v_mps: float = 0.02  # a_v
-    floor_v_per_turb: float = 0.18  # b_v
-    transient_inflation: float = 1.5  # κ
+    floor_h_mps: float = 0.014  # a_h
+    floor_h_per_turb: float = 0.033  # b_h (per m/s of σ_w)
+    floor_v_mps: float = 0.015  # a_v
+    floor_v_per_turb: float = 0.37  # b_v
+    transient_inflation_h: float = 1.36  # κ_h
+    transient_inflation_v: float = 0.85  # κ_v
     update_every_steps: int = 25  # N
     # A row is valid only when the total horizontal 1-σ is below this (None: no such gate)
     converged_sigma_h_mps: float | None = 1.0
@@ -107,7 +119,14 @@ class ErrorCovariance:
         self._t_last: float | None = None
         self._sw2_seg = 0.0
         self._alt = 76.0
+        kh, kv = cfg.transient_inflation_h, cfg.transient_inflation_v
+        self._k_diag = np.array([kh, kh, kv])
         self.sigma_h_mps = math.inf
+
+    @property
+    def fresh(self) -> bool:
+        """No segment since the start or a reset: the next one starts from the prior."""
+        return self._p_s is None
 
     def reset(self) -> None:
         """The filter restarted from zero: the next segment starts from the prior."""
@@ -146,9 +165,11 @@ class ErrorCovariance:
         self._held = None
 
     def start_segment(self, t_s: float, cos_psi: float, sin_psi: float, altitude_m: float,
-                      rb_var: Array, sigma_w2: float) -> None:  # fmt: skip
+                      rb_var: Array, sigma_w2: float, triangle_var: Array | None = None) -> None:  # fmt: skip
         """A segment whose first step is at boot time ``t_s``, heading ψ_s (its cos, sin),
-        ``rb_var`` the prior variances of block 0's rigid-body states (in block order)."""
+        ``rb_var`` the prior variances of block 0's rigid-body states (in block order);
+        ``triangle_var``: when starting from the prior, the filter's mean wind was seeded from
+        the wind triangle with these error variances (N, E, D; else it starts at 0, σ₀)."""
         if not self.available:
             return
         cfg = self.cfg
@@ -158,7 +179,7 @@ class ErrorCovariance:
         r_new = _rot(cos_psi, sin_psi)
         if self._p_s is None or old is None:
             m = self._model = model_for(self.gain, cfg, alt)
-            p = self._prior(m, sigma_w2)
+            p = self._prior(m, sigma_w2, triangle_var, r_new)
         else:
             p = self.current()
             m = self._model = model_for(self.gain, cfg, alt)
@@ -184,17 +205,26 @@ class ErrorCovariance:
         self._start_from(0.5 * (p + p.T), r_new, sigma_w2, t_s - m.period_s, m.n_z)
         self._k = 0
 
-    def _prior(self, m: ErrorModel, sigma_w2: float) -> Array:
-        """The start: all filter states 0, τ stationary, the mean wind N(0, σ₀² I)."""
+    def _prior(self, m: ErrorModel, sigma_w2: float, triangle_var: Array | None, r: Array) -> Array:
+        """The start, τ stationary. The filter's mean wind at 0, the wind N(0, σ₀² I): block 0's
+        ζ error −(w̄ + d), Cov σ₀² I + Cov(d), Cov(·, τ) = −Cov(d, τ). Or at the wind triangle
+        w̄ + g + e: its ζ error g − d + e = [−I, C_s] τ + e (e independent, ``triangle_var`` in
+        NED, rotated into the track frame ``r``)."""
         pt = m.tau_stationary(sigma_w2, self.cfg.mean_wind_walk_m2ps3)
         nz = m.n_z
         p = np.zeros((nz, nz))
         tau = np.arange(m.n, nz)
         p[np.ix_(tau, tau)] = pt
         z0 = m.idx_zeta[:3]
-        p[np.ix_(z0, z0)] = self.cfg.prior_wind_sigma_mps**2 * np.eye(3) + pt[:3, :3]
-        p[np.ix_(z0, tau)] = -pt[:3, :]
-        p[np.ix_(tau, z0)] = -pt[:, :3]
+        if triangle_var is None:
+            p[np.ix_(z0, z0)] = self.cfg.prior_wind_sigma_mps**2 * np.eye(3) + pt[:3, :3]
+            p[np.ix_(z0, tau)] = -pt[:3, :]
+            p[np.ix_(tau, z0)] = -pt[:, :3]
+            return p
+        c = np.hstack([-np.eye(3), m.c_s])  # δw = g − d = [−I, C_s] τ
+        p[np.ix_(z0, z0)] = c @ pt @ c.T + r.T @ np.diag(triangle_var) @ r
+        p[np.ix_(z0, tau)] = c @ pt
+        p[np.ix_(tau, z0)] = (c @ pt).T
         return p
 
     def step(self, t_s: float, sigma_w2: float) -> Array | None:
@@ -215,9 +245,9 @@ class ErrorCovariance:
             assert self._fn is not None
             g = self._g = self._g @ self._fn
         cfg = self.cfg
-        kap2 = cfg.transient_inflation**2
+        k = self._k_diag
         hg, hn, hm = m.hph
-        c = sigma_w2 * hg + hn + cfg.mean_wind_walk_m2ps3 * hm + kap2 * (g @ self._d @ g.T)
+        c = sigma_w2 * hg + hn + cfg.mean_wind_walk_m2ps3 * hm + (g @ self._d @ g.T) * k * k[:, None]
         fh = cfg.floor_h_mps**2 + cfg.floor_h_per_turb**2 * sigma_w2
         fv = cfg.floor_v_mps**2 + cfg.floor_v_per_turb**2 * sigma_w2
         c[0, 0] += fh

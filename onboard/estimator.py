@@ -146,6 +146,13 @@ class Estimator:
                                               ucfg.noise.airspeed_mps)  # fmt: skip
         self._seed_pending = False
         self._seed_va = True  # the segment's first sample has a good airspeed
+        self._tri: np.ndarray | None = None  # the wind triangle at the segment's first sample (NED)
+        bs, names = gain.meta.block_size, list(gain.meta.state_names)
+        self._zeta0 = np.array(gain.meta.wind_state_indices, dtype=np.intp)
+        u0, w0 = float(gain.x_trim[names.index("u_r")]), float(gain.x_trim[names.index("w_r")])
+        v0 = math.hypot(u0, w0)
+        self._air_dir_body = (u0 / v0, w0 / v0)  # the trim's air velocity direction (body x, z)
+        assert bs > 0
         self._seed_idx = _seed_indices(gain)
 
     @property
@@ -415,11 +422,11 @@ class Estimator:
             return self._invalid(t, "actuator outputs do not cover the mapped channels")
         if ip >= 0:
             assert cv is not None
-            x_m, y_m, z_m, vx, vy, _ = cv.pos[ip]
+            x_m, y_m, z_m, vx, vy, vz = cv.pos[ip]
         else:
             pos = self._pos.sample
             assert isinstance(pos, PositionNed)
-            x_m, y_m, z_m, vx, vy = pos.x_m, pos.y_m, pos.z_m, pos.vx_mps, pos.vy_mps
+            x_m, y_m, z_m, vx, vy, vz = pos.x_m, pos.y_m, pos.z_m, pos.vx_mps, pos.vy_mps, pos.vz_mps
         speed_vw = None
         if self._pair is not None:  # (None: the airspeed is not good; the fallback's step)
             airspeed = self._airspeed(t, airspeed, u[0], vx, vy)
@@ -435,6 +442,8 @@ class Estimator:
             if gate.settling(t):
                 return self._invalid(t, "settling: straight flight not yet held")
             self._seed_va = airspeed is not None
+            self._tri = (None if airspeed is None
+                         else self._wind_triangle(airspeed, roll, pitch, yaw, vx, vy, vz))  # fmt: skip
             self._new_segment(t, yaw, np.array([x_m, y_m, z_m]))
         seg = self._segment
         assert seg is not None
@@ -454,6 +463,22 @@ class Estimator:
             self._observer(FilterStepInput(self.counters.segments, round(t * 1e6), tuple(du), tuple(dy),
                                            seg.R_ned_from_track, seg.psi_s))  # fmt: skip
         return du, dy, x_m, y_m, z_m, unc
+
+    def _wind_triangle(self, va: float, roll: float, pitch: float, yaw: float,
+                       vx: float, vy: float, vz: float) -> np.ndarray:  # fmt: skip
+        """w = v_ground − R_NED←body v_air, the air velocity along the trim's direction (no
+        sideslip, the trim's α): the start's wind to within the sideslip's and α's error and
+        the gust (the error covariance's prior says how much: error_cov._prior)."""
+        cx, cz = self._air_dir_body
+        ub, wb = va * cx, va * cz
+        cph, sph = math.cos(roll), math.sin(roll)
+        cth, sth = math.cos(pitch), math.sin(pitch)
+        cps, sps = math.cos(yaw), math.sin(yaw)
+        # R_NED←body applied to (ub, 0, wb) (ZYX Euler angles)
+        n = cth * cps * ub + (cph * sth * cps + sph * sps) * wb
+        e = cth * sps * ub + (cph * sth * sps - sph * cps) * wb
+        d = -sth * ub + cph * cth * wb
+        return np.array([vx - n, vy - e, vz - d])
 
     def _seed(self, dy: list[float]) -> None:
         """A segment's first step: the measured rigid-body states of block 0 of each filter
@@ -560,9 +585,13 @@ class Estimator:
                     sl = [j * bs + i for i in idx]
                     x[sl] = Rrel @ x[sl]
                 f.reset(x)
+        fresh = self._cov.fresh and self._tri is not None
         for f in filters:
             f.reset_rigid_body()
             f.set_track_heading(new.cos_psi, new.sin_psi)
+            if fresh:  # the filter starts from zero: its mean wind from the wind triangle
+                assert self._tri is not None
+                f.seed_states(self._zeta0, (new.R_ned_from_track.T @ self._tri).tolist())
         self._seed_pending = True
         self._start_covariances(t, new, float(X[2]))
         self.meas.new_segment()
@@ -589,7 +618,12 @@ class Estimator:
             seeded_u = self.meas.use_airspeed and self._seed_va
             rb += [nz.airspeed_mps**2 if seeded_u else tb.var_horiz_m2ps2 + 1.0]
             rb += [tb.var_horiz_m2ps2 + 0.09, sw2 + 0.09] + [nz.rate_radps**2] * 3
-            tr.start_segment(t, seg.cos_psi, seg.sin_psi, alt, np.array(rb), sw2)
+            prior = None
+            if tr.fresh and self._tri is not None:  # (_new_segment seeded ζ from the triangle)
+                ang = ucfg.triangle_angle_sigma_rad * self.meas.v_trim
+                h = ang * ang + nz.airspeed_mps**2
+                prior = np.array([h, h, ang * ang])
+            tr.start_segment(t, seg.cos_psi, seg.sin_psi, alt, np.array(rb), sw2, prior)
 
 
 def _seed_indices(gain: GainFile) -> tuple[np.ndarray, list[int]]:

@@ -3,7 +3,9 @@ converged, at the start, after each turn, and after a reboot that restarts the f
 
 The expected behaviour's source: the gate's definition (a row is valid only when its total
 horizontal 1-σ, the largest eigenvalue of the north-east block of cov_total_ned, is below the
-limit, 1.0 m/s by default) and the error covariance's prior (10 m/s per axis at the start).
+limit, 1.0 m/s by default) and the error covariance's prior: with an airspeed, the wind
+triangle's error at the first sample (the gust about the low-passed wind, σ_u ≈ 1.5 m/s at the
+turbulence prior σ_w = 1 m/s); without one, 10 m/s per axis.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from onboard.rows import EstimateRow
 from onboard.sources.tlog import read_tlog
 
 LIMIT = 1.0
+DATA = Path(__file__).resolve().parents[2] / "onboard" / "data"
 
 
 def _sigma_h(row: EstimateRow) -> float:
@@ -29,32 +32,32 @@ def _sigma_h(row: EstimateRow) -> float:
     return math.sqrt(float(np.linalg.eigvalsh(c[:2, :2]).max()))
 
 
-def _replay(tlog: Path) -> tuple[list[EstimateRow], Estimator]:
-    gain = load_gain(None)
+def _replay(tlog: Path, gain_name: str | None = None) -> tuple[list[EstimateRow], Estimator]:
+    gain = load_gain(None if gain_name is None else str(DATA / gain_name))
     est = Estimator(gain)
     return est.feed_many(read_tlog(tlog)), est
 
 
 def test_start_converges_before_the_first_valid_row(box120_tlog: Path) -> None:
     """The first filter steps are "converging: σ_h X m/s" rows (wind kept, total covariance
-    written), σ_h falling from about the prior; the first valid row and every valid row after
-    it has σ_h below the limit; the valid rows still cover most of the flight."""
+    written), σ_h falling from the wind triangle's prior; the first valid row and every valid
+    row after it has σ_h below the limit; the valid rows still cover much of the flight."""
     rows, est = _replay(box120_tlog)
     stepped = [r for r in rows if r.valid or r.reason.startswith("converging")]
     first = stepped[0]
     assert first.reason.startswith("converging: σ_h ") and first.reason.endswith(" m/s")
-    assert _sigma_h(first) > 5.0  # near the 10 m/s prior (one step of decay)
+    assert 1.2 < _sigma_h(first) < 3.0  # the triangle's prior, σ_u ≈ 1.5 m/s
     assert np.all(np.isfinite(first.wind_ned_mps))  # the estimate is kept, not promised
     conv = []
     for r in stepped:
         if r.valid:
             break
         conv.append(_sigma_h(r))
-    assert len(conv) > 50
+    assert len(conv) > 10
     # it falls (the transient decays; the turbulence estimate and the parametric part move it
     # a little between the 0.5 s updates)
     every = conv[::25]
-    assert all(b <= 1.05 * a for a, b in itertools.pairwise(every)) and conv[-1] < 0.25 * conv[0]
+    assert all(b <= 1.05 * a for a, b in itertools.pairwise(every)) and conv[-1] < conv[0]
     for r in rows:
         if r.valid:
             assert _sigma_h(r) < LIMIT
@@ -115,4 +118,27 @@ def test_a_restart_after_a_reboot_converges_again(reboot_tlog: Path) -> None:
         r.reason.startswith("autopilot reboot") for r in rows) else 40.0  # fmt: skip
     after = [r for r in rows if r.time_s > t_reboot and (r.valid or r.reason.startswith("converging"))]
     assert after and after[0].reason.startswith("converging")
-    assert _sigma_h(after[0]) > 5.0  # back at the prior: the filter restarted
+    assert _sigma_h(after[0]) > LIMIT  # back at the prior: the filter restarted
+
+
+@pytest.fixture(scope="module")
+def no_airspeed_tlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """60 s of `passes`, light turbulence, no VFR_HUD at all (the sitl fault no-airspeed@0)."""
+    from sitl.faults import parse_faults
+    from sitl.scenario import FlightConfig, fly
+
+    p = tmp_path_factory.mktemp("noair") / "f.tlog"
+    fly(FlightConfig(scenario="passes", seed=4, duration_s=60.0, turbulence="light", tlog_path=str(p),
+                     faults=parse_faults(["no-airspeed@0"])))  # fmt: skip
+    return p
+
+
+def test_without_an_airspeed_the_start_is_the_10_mps_prior(no_airspeed_tlog: Path) -> None:
+    """No airspeed, no wind triangle: the no-airspeed gain's first row's σ_h is about the
+    10 m/s prior (times the transient inflation, less one step of decay), and it still
+    converges within the flight."""
+    rows, _ = _replay(no_airspeed_tlog, "mtd_gpc.npz")
+    stepped = [r for r in rows if r.valid or r.reason.startswith("converging")]
+    assert _sigma_h(stepped[0]) > 9.0
+    assert any(r.valid for r in rows)
+    assert all(_sigma_h(r) < LIMIT for r in rows if r.valid)

@@ -105,8 +105,8 @@ def test_sensor_noise_defaults_are_sitls() -> None:
 
 
 def _exact_tracker(gain, sw2: float) -> tuple[ErrorCovariance, UncertaintyConfig]:
-    cfg = UncertaintyConfig(transient_inflation=1.0, floor_h_mps=0.0, floor_h_per_turb=0.0,
-                            floor_v_mps=0.0, floor_v_per_turb=0.0, update_every_steps=1,
+    cfg = UncertaintyConfig(transient_inflation_h=1.0, transient_inflation_v=1.0, floor_h_mps=0.0,
+                            floor_h_per_turb=0.0, floor_v_mps=0.0, floor_v_per_turb=0.0, update_every_steps=1,
                             converged_sigma_h_mps=None)  # fmt: skip
     tr = ErrorCovariance(gain, cfg)
     tr.start_segment(10.0, math.cos(0.4), math.sin(0.4), 76.0, RB_VAR, sw2)
@@ -158,7 +158,9 @@ def test_held_value_is_conservative(gpc) -> None:
 def test_prior_start_is_the_stated_prior_and_a_gap_grows_the_wind_part(gpc) -> None:
     """At the first step the wind σ is at least the 10 m/s prior (less one step's decay); a new
     segment after a 20 s gap has a larger wind σ than the last step before it."""
-    cfg = UncertaintyConfig(transient_inflation=1.0, converged_sigma_h_mps=None, update_every_steps=1)
+    cfg = UncertaintyConfig(
+        transient_inflation_h=1.0, transient_inflation_v=1.0, converged_sigma_h_mps=None, update_every_steps=1
+    )
     tr = ErrorCovariance(gpc, cfg)
     tr.start_segment(10.0, 1.0, 0.0, 76.0, RB_VAR, 1.0)
     s0 = tr.step(10.0, 1.0)
@@ -184,7 +186,7 @@ def test_turbulence_estimate_of_a_first_order_gust() -> None:
     v, dt, alt = 20.0, 0.02, 76.0
     d = DrydenLengths.at(alt)
     tau_u = d.L_u_m / v
-    cfg = TurbulenceConfig(gain_correction=1.0)
+    cfg = TurbulenceConfig(gain_correction=1.0, autopilot_var_m2ps2=0.0)
     est = TurbulenceEstimator(cfg, dt, v, alt, 0.2)
     rng = np.random.default_rng(3)
     sigma_w = 1.5
