@@ -1,9 +1,11 @@
 """The numbers the study reports: Table 4's variance metrics, the paper's "% Delta from nom",
-and the mean-wind error of a replay against a simulated flight's truth."""
+and the mean-wind error of a replay against a simulated flight's truth, beside the error bars
+its rows carry (parametric and, issue #14, total σ)."""
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -52,23 +54,55 @@ def truth_at(truth: dict[str, np.ndarray], boot_s: np.ndarray, kind: str = "lowp
     return np.stack([np.interp(boot_s, tt, truth[f"wind_{kind}_{c}_mps"]) for c in "ned"], axis=1)
 
 
-def trace_error(
-    trace: FilterTrace, truth: dict[str, np.ndarray], settle_s: float = SETTLE_S
-) -> dict[str, int | float | list[float]]:
-    """Mean-wind error of a whole-flight replay against the truth's low-passed wind, on the
-    rows >= settle_s into their valid segment (sitl.score's rows)."""
-    sel = trace.valid & (trace.age_s >= settle_s)
-    if not sel.any():
+def total_variance(tr: FilterTrace) -> np.ndarray:
+    """The runtime's total error variance on every row of a trace, (n, 3) m²/s² NED: the
+    diagonal of each row's ``cov_total_ned`` (issue #14), NaN where a row has none. A trace
+    without the field (study.segments before it carries it) is all NaN: reported as n/a."""
+    v = getattr(tr, "var_total_ned_m2ps2", None)
+    if v is None:
+        return np.full((tr.boot_s.size, 3), math.nan)
+    return np.asarray(v, dtype=float).reshape(tr.boot_s.size, 3)
+
+
+def _error_figures(e: np.ndarray) -> dict[str, int | float | list[float]]:
+    if not e.size:
         return {
             "rows": 0,
             "rms_ned_mps": [math.nan] * 3,
             "bias_ned_mps": [math.nan] * 3,
             "hrms_mps": math.nan,
         }
-    e = trace.wind_ned_mps[sel] - truth_at(truth, trace.boot_s[sel])
     return {
-        "rows": int(sel.sum()),
+        "rows": int(e.shape[0]),
         "rms_ned_mps": [float(x) for x in np.sqrt((e**2).mean(axis=0))],
         "bias_ned_mps": [float(x) for x in e.mean(axis=0)],
         "hrms_mps": float(np.sqrt(np.mean(np.sum(e[:, :2] ** 2, axis=1)))),
+    }
+
+
+def trace_error(
+    trace: FilterTrace, truth: dict[str, np.ndarray], settle_s: float = SETTLE_S
+) -> dict[str, Any]:
+    """Mean-wind error of a whole-flight replay against the truth's low-passed wind on EVERY
+    valid row (issue #14: what a user of the output gets; the runtime gates unconverged rows),
+    beside the error bars the rows carry on the same rows: the parametric σ (sqrt of the mean
+    var_ned; None when the filter computes none, all zero) and the total σ (sqrt of the mean
+    total variance; NaN, n/a, when the rows carry none) with the fraction of row components
+    within ±2 total σ; and, under "settled", the rows >= settle_s into their valid segment
+    (sitl.score's rows, the figure before issue #14)."""
+    valid = trace.valid
+    e = trace.wind_ned_mps[valid] - truth_at(truth, trace.boot_s[valid])
+    var, vt = trace.var_ned_m2ps2[valid], total_variance(trace)[valid]
+    ok = np.isfinite(vt) & (vt > 0)
+    n = ok.sum(axis=0)
+    tot = np.where(n > 0, np.where(ok, vt, 0.0).sum(axis=0) / np.maximum(n, 1), math.nan)
+    hits = ok & (np.abs(e) <= 2.0 * np.sqrt(np.where(ok, vt, 0.0)))
+    par = np.sqrt(var.mean(axis=0)) if var.size and np.any(var > 0) else None
+    sel = (trace.age_s >= settle_s)[valid]
+    return {
+        **_error_figures(e),
+        "parametric_sigma_mps": None if par is None else [float(x) for x in par],
+        "total_sigma_mps": [float(x) for x in np.sqrt(tot)],
+        "total_coverage_2sigma": float(hits.sum() / n.sum()) if n.sum() else math.nan,
+        "settled": _error_figures(e[sel]),
     }

@@ -67,22 +67,34 @@ def table4_markdown(t: dict[str, Any], comp: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+def _na(x: float | None, nd: int = 3) -> str:
+    """A figure that may be absent (the total σ before the runtime reports it): 'n/a'."""
+    return "n/a" if x is None or not math.isfinite(x) else _f(x, nd)
+
+
 def truth_check_markdown(tc: dict[str, Any]) -> str:
-    """The truth check's table: reported sigma vs the actual error spread per condition and filter."""
+    """The truth check's table per condition and filter: the parametric σ the filter reports and
+    the runtime's total σ (issue #14; n/a where the rows carry none) beside the actual error:
+    its spread across flights, its RMS and its mean; the total σ's ±2σ coverage."""
     lines = [
-        "| Condition | Filter | Flights | Reported σ (N, E, D) m/s | Actual error spread σ (N, E, D) m/s "
-        "| Mean error (bias) (N, E, D) m/s | Horizontal RMS error m/s |",
-        "|---|---|---|---|---|---|---|",
+        "| Condition | Filter | Flights | Parametric σ (N, E, D) m/s | Total σ (N, E, D) m/s "
+        "| Actual error spread σ (N, E, D) m/s | RMS error (N, E, D) m/s | Mean error (bias) (N, E, D) m/s "
+        "| Horizontal RMS error m/s | Rows within ±2 total σ |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for cond, per in tc["conditions"].items():
         for name, r in per["filters"].items():
 
-            def trio(v: Sequence[float | None]) -> str:
-                return ", ".join(_f(x, 3) for x in v)
+            def trio(v: Sequence[float | None] | None, na: bool = False) -> str:
+                if v is None or (na and all(x is None or not math.isfinite(x) for x in v)):
+                    return "n/a"
+                return ", ".join((_na if na else _f)(x, 3) for x in v)
 
             lines.append(
                 f"| {cond} | {name} | {per['flights']} | {trio(r['reported_sigma_mps'])} | "
-                f"{trio(r['spread_sigma_mps'])} | {trio(r['bias_mps'])} | {_f(r['hrms_mps'], 3)} |"
+                f"{trio(r.get('total_sigma_mps'), na=True)} | {trio(r['spread_sigma_mps'])} | "
+                f"{trio(r.get('rms_error_mps'), na=True)} | {trio(r['bias_mps'])} | {_f(r['hrms_mps'], 3)} | "
+                f"{_na(r.get('total_coverage_2sigma'))} |"
             )
     return "\n".join(lines)
 
@@ -208,19 +220,38 @@ def _error_md(r: Report) -> list[str]:
     if not e:
         no_truth = "No truth for this flight (give --truth FILE with a sitl truth CSV)."
         return ["## Mean-wind error", "", no_truth, ""]
+
+    def trio(v: Any, nd: int = 3) -> str:
+        if v is None or all(x is None or not math.isfinite(x) for x in v):
+            return "n/a"
+        return ", ".join(_f(a, nd) for a in v)
+
     out = [
-        "## Mean-wind RMS error against the truth (low-passed wind, rows ≥ 20 s into their segment)",
+        "## Mean-wind RMS error against the truth (low-passed wind), beside the error bars the rows carry",
         "",
-        "| Where | Filter | RMS error N, E, D (m/s) | Horizontal RMS (m/s) | Bias N, E, D (m/s) |",
-        "|---|---|---|---|---|",
+        "Whole flight: every valid row (the runtime gates the rows that have not converged), and the rows "
+        "≥ 20 s into their segment beside it. Parametric σ: sqrt of the mean variance the rows report "
+        "(n/a: the filter computes none); total σ: sqrt of the mean total error variance (noise-driven + "
+        "parametric, issue #14; n/a: the rows carry none), and the fraction of row components within "
+        "±2 total σ. Results segment: each filter from rest, rows ≥ 20 s into it.",
+        "",
+        "| Where | Filter | Rows | RMS error N, E, D (m/s) | Horizontal RMS (m/s) | Bias N, E, D (m/s) "
+        "| Parametric σ N, E, D (m/s) | Total σ N, E, D (m/s) | Within ±2 total σ "
+        "| Horizontal RMS, rows ≥ 20 s (m/s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, x in e["whole_flight"].items():
+        st = x.get("settled") or {}
+        cov = x.get("total_coverage_2sigma")
+        within = "n/a" if cov is None or not math.isfinite(cov) else _f(cov, 3)
         out.append(
-            f"| whole flight (onboard replay) | {name} | {', '.join(_f(v, 3) for v in x['rms_ned_mps'])} "
-            f"| {_f(x['hrms_mps'], 3)} | {', '.join(_f(v, 3) for v in x['bias_ned_mps'])} |"
+            f"| whole flight (onboard replay) | {name} | {x['rows']} | {trio(x['rms_ned_mps'])} "
+            f"| {_f(x['hrms_mps'], 3)} | {trio(x['bias_ned_mps'])} | {trio(x.get('parametric_sigma_mps'))} "
+            f"| {trio(x.get('total_sigma_mps'))} | {within} "
+            f"| {_f(st.get('hrms_mps'), 3)} |"
         )
     for name, v in e["segment"].items():
-        out.append(f"| results segment (from rest) | {name} | {', '.join(_f(a, 3) for a in v)} | — | — |")
+        out.append(f"| results segment (from rest) | {name} | — | {trio(v)} | — | — | — | — | — | — |")
     out.append("")
     return out
 
@@ -230,7 +261,7 @@ def _truth_check_md(r: Report) -> list[str]:
     if not tc:
         return []
     return [
-        "## Truth check: reported variance vs the actual spread of the error across θ draws",
+        "## Truth check: reported parametric and total σ vs the actual error (spread across θ draws, RMS)",
         "",
         tc.get("description", ""),
         "",

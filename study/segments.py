@@ -18,7 +18,7 @@ import numpy as np
 
 from onboard.gain_file import GainFile
 from onboard.records import Received
-from study.errors import FlightError, StudyError
+from study.errors import FlightError
 
 if TYPE_CHECKING:
     from onboard.estimator import FilterStepInput
@@ -51,7 +51,9 @@ class SegmentData:
 @dataclass(frozen=True)
 class FilterTrace:
     """Every row of one onboard replay: boot_s, valid, wind_ned_mps, var_ned_m2ps2, age_s
-    (seconds into the row's valid segment, 0 where invalid) and the estimator's summary."""
+    (seconds into the row's valid segment, 0 where invalid), the estimator's summary and
+    var_total_ned_m2ps2 (the diagonal of each row's total error covariance, issue #14; NaN
+    where a row has none)."""
 
     boot_s: np.ndarray
     valid: np.ndarray
@@ -59,6 +61,7 @@ class FilterTrace:
     var_ned_m2ps2: np.ndarray
     age_s: np.ndarray
     summary: dict[str, Any]
+    var_total_ned_m2ps2: np.ndarray | None = None
 
 
 def read_records(path: str) -> list[Received]:
@@ -97,16 +100,17 @@ def replay(
     valid = np.array([r.valid for r in rows], dtype=bool)
     wind = np.array([r.wind_ned_mps for r in rows]).reshape(n, 3)
     var = np.array([r.var_ned_m2ps2 for r in rows]).reshape(n, 3)
+    var_total = np.array([r.var_total_ned_m2ps2 for r in rows]).reshape(n, 3)
     age, _ = segment_age(boot, valid.astype(float))
-    trace = FilterTrace(boot, valid, wind, var, age, est.summary())
-    return trace, (_segments(steps, boot[valid]) if record else [])
+    trace = FilterTrace(boot, valid, wind, var, age, est.summary(), var_total)
+    return trace, (_segments(steps) if record else [])
 
 
-def _segments(steps: Sequence[FilterStepInput], vboot: np.ndarray) -> list[SegmentData]:
-    """Group the recorded filter steps (one per valid row, times vboot) by segment."""
-    if len(steps) != vboot.size:  # pragma: no cover - the estimator steps once per valid row
-        raise StudyError("internal: recorded filter steps do not match the valid rows")
+def _segments(steps: Sequence[FilterStepInput]) -> list[SegmentData]:
+    """Group the recorded filter steps by segment, each at its own autopilot time (a step's row
+    may be invalid: "converging", issue #14 item 4)."""
     ids = np.array([s.segment for s in steps])
+    sboot = np.array([s.time_usec * 1e-6 for s in steps], dtype=float)
     segs: list[SegmentData] = []
     for sid in np.unique(ids):
         sel = np.flatnonzero(ids == sid)
@@ -114,7 +118,7 @@ def _segments(steps: Sequence[FilterStepInput], vboot: np.ndarray) -> list[Segme
         segs.append(
             SegmentData(
                 int(sid),
-                vboot[sel],
+                sboot[sel],
                 np.array([steps[i].du for i in sel.tolist()], dtype=float),
                 np.array([steps[i].dy for i in sel.tolist()], dtype=float),
                 first.R_ned_from_track,

@@ -3,8 +3,10 @@
 sitl `passes` flights with the true theta drawn from Table 5 (the seed draws theta, so flight i
 has the same theta in every condition: a paired comparison), each replayed through onboard with
 the nominal filter and the gPC filter(s); on the rows >= SETTLE_S into their segment, the error
-against the truth's low-passed wind and the variance each filter reports. `summarize_truth`
-compares the reported sigma with the actual spread of the error across flights.
+against the truth's low-passed wind and the variances each filter reports: the parametric one
+(gPC, Eq. 31; the nominal filter's from Eq. 55) and, where the runtime's rows carry it, the total
+error variance (issue #14: noise-driven + parametric, the diagonal of ``cov_total_ned``).
+`summarize_truth` sets both beside the actual error: its spread across flights and its RMS.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 from onboard.gain_file import GainFile
 from onboard.records import Received
 from study.executors import DaskRunner, run_jobs
-from study.metrics import SETTLE_S, truth_at
+from study.metrics import SETTLE_S, total_variance, truth_at
 from study.report import json_safe
 from study.segments import FilterTrace, SegmentData, read_records, replay
 
@@ -35,9 +37,13 @@ TRUTH_DESCRIPTION = (
     "flight because the machine is shared), the true θ drawn from Table 5 by each flight's seed (the "
     "same θ in both conditions), replayed through onboard with both filters. Error = estimate − the "
     "truth's low-passed wind on the rows ≥ 20 s into their segment. Spread σ: at each step, the standard "
-    "deviation of the error across flights, RMS over steps. Reported σ: the square root of the mean "
-    "variance the filter reports (gPC: its own; nominal: the gPC analysis of Eq. (55), the study's "
-    "variance for it). With gusts and noise off, the spread is the parametric (θ) part alone."
+    "deviation of the error across flights, RMS over steps. RMS error: the root mean square of the error "
+    "over every scored row of every flight. Parametric σ: the square root of the mean variance the "
+    "filter reports for θ (gPC: its own; nominal: the gPC analysis of Eq. (55), the study's variance "
+    "for it). Total σ: the square root of the mean total error variance the runtime reports on the same "
+    "rows (noise-driven + parametric, issue #14; n/a where the rows carry none), and ±2σ: the fraction "
+    "of those rows, pooled over N, E, D, with |error| ≤ 2 total σ. With gusts and noise off, the spread "
+    "is the parametric (θ) part alone."
 )
 
 
@@ -105,15 +111,18 @@ def _nominal_variance(
 def _scored(
     tr: FilterTrace, var: np.ndarray, truth: dict[str, np.ndarray], rate: float, decimate: int
 ) -> dict[str, list[Any]]:
-    """Step index k, error against the low-passed truth (NED) and reported variance on the rows
-    >= SETTLE_S into their segment, every `decimate`-th step (the same steps in every flight)."""
+    """Step index k, error against the low-passed truth (NED), reported parametric variance and
+    the runtime's total variance (None where absent) on the rows >= SETTLE_S into their
+    segment, every `decimate`-th step (the same steps in every flight)."""
     ks = np.round(tr.boot_s * rate).astype(int)
     sel = np.flatnonzero(tr.valid & (tr.age_s >= SETTLE_S) & (ks % decimate == 0))
     e = tr.wind_ned_mps[sel] - truth_at(truth, tr.boot_s[sel])
+    vt = total_variance(tr)[sel]
     return {
         "k": [round(b * rate) for b in tr.boot_s[sel]],
         "err": e.round(5).tolist(),
         "var": var[sel].round(7).tolist(),
+        "var_total": [[None if not math.isfinite(x) else round(x, 7) for x in r] for r in vt.tolist()],
     }
 
 
@@ -195,13 +204,28 @@ def truth_flights(
             bar.close()
 
 
+def _total_sigma(E: np.ndarray, VT: np.ndarray) -> dict[str, Any]:
+    """Total σ per component (sqrt of the mean total variance over the rows that have one) and
+    the pooled ±2σ coverage of those rows; NaN (n/a) when no row has a total variance."""
+    ok = np.isfinite(VT) & (VT > 0)
+    n = ok.sum(axis=0)
+    mean_v = np.where(n > 0, np.where(ok, VT, 0.0).sum(axis=0) / np.maximum(n, 1), math.nan)
+    hits = (np.abs(E) <= 2.0 * np.sqrt(np.where(ok, VT, 0.0))) & ok
+    return {
+        "total_sigma_mps": [float(x) for x in np.sqrt(mean_v)],
+        "total_coverage_2sigma": float(hits.sum() / n.sum()) if n.sum() else math.nan,
+        "total_rows": int(n.max(initial=0)),
+    }
+
+
 def _filter_summary(have: Sequence[Flight], name: str, min_fraction: float) -> dict[str, Any]:
     """summarize_truth for one filter over the flights `have` that ran it."""
-    by_k: dict[int, list[tuple[list[float], list[float]]]] = {}
+    by_k: dict[int, list[tuple[list[float], list[float], list[float | None]]]] = {}
     for r in have:
         f = r["filters"][name]
-        for k, e, v in zip(f["k"], f["err"], f["var"]):
-            by_k.setdefault(k, []).append((e, v))
+        vts = f.get("var_total") or [[None] * 3] * len(f["k"])  # a flight scored before issue #14
+        for k, e, v, vt in zip(f["k"], f["err"], f["var"], vts):
+            by_k.setdefault(k, []).append((e, v, vt))
     need = max(2, math.ceil(min_fraction * len(have)))
     ks = [k for k, v in by_k.items() if len(v) >= need]
     if not ks:
@@ -212,10 +236,15 @@ def _filter_summary(have: Sequence[Flight], name: str, min_fraction: float) -> d
             "spread_sigma_mps": [math.nan] * 3,
             "bias_mps": [math.nan] * 3,
             "hrms_mps": math.nan,
+            "rms_error_mps": [math.nan] * 3,
+            "total_sigma_mps": [math.nan] * 3,
+            "total_coverage_2sigma": math.nan,
+            "total_rows": 0,
         }
-    spread = np.mean([np.var(np.array([e for e, _ in by_k[k]]), axis=0, ddof=1) for k in ks], axis=0)
-    E = np.array([e for k in ks for e, _ in by_k[k]])
-    V = np.array([v for k in ks for _, v in by_k[k]], dtype=float)
+    spread = np.mean([np.var(np.array([x[0] for x in by_k[k]]), axis=0, ddof=1) for k in ks], axis=0)
+    E = np.array([x[0] for k in ks for x in by_k[k]], dtype=float)
+    V = np.array([x[1] for k in ks for x in by_k[k]], dtype=float)
+    VT = np.array([[math.nan if c is None else c for c in x[2]] for k in ks for x in by_k[k]], dtype=float)
     return {
         "flights": len(have),
         "steps": len(ks),
@@ -223,6 +252,8 @@ def _filter_summary(have: Sequence[Flight], name: str, min_fraction: float) -> d
         "spread_sigma_mps": [float(x) for x in np.sqrt(spread)],
         "bias_mps": [float(x) for x in E.mean(axis=0)],
         "hrms_mps": float(np.sqrt(np.mean(np.sum(E[:, :2] ** 2, axis=1)))),
+        "rms_error_mps": [float(x) for x in np.sqrt(np.mean(E**2, axis=0))],
+        **_total_sigma(E, VT),
     }
 
 
@@ -231,8 +262,10 @@ def summarize_truth(results: Sequence[Flight], min_fraction: float = 0.8) -> dic
 
     spread: at each step k scored in >= min_fraction of the flights, the variance across flights
     of the error; averaged over those steps (sigma = its square root). reported: the mean, over
-    the same flights and steps, of the variance the filter reports. bias: the mean error;
-    hrms: the horizontal RMS error over all of them.
+    the same flights and steps, of the (parametric) variance the filter reports. total: the same
+    of the runtime's total error variance (issue #14; NaN, n/a, where the rows carry none), and
+    the fraction of those rows, pooled over N, E, D, with |error| <= 2 total sigma. bias: the
+    mean error; rms_error: the RMS error per component; hrms: the horizontal RMS error over all.
     """
     out: dict[str, Any] = {}
     for cond in dict.fromkeys(r["condition"] for r in results):
@@ -292,31 +325,53 @@ def summarize_paired(
     return out
 
 
+def _pct_less(a: float, b: float) -> float:
+    """100 (1 − (a/b)²): how much less variance a σ of a means than one of b; NaN if b is 0."""
+    return 100 * (1 - (a / b) ** 2) if b > 0 else math.nan
+
+
+def _total_words(g: dict[str, Any]) -> str:
+    """The gPC filter's total σ beside its actual error (issue #14 item 5), or '' when n/a."""
+    ts, cov = g.get("total_sigma_mps"), g.get("total_coverage_2sigma")
+    if not ts or ts[0] is None or not math.isfinite(ts[0]) or cov is None or not math.isfinite(cov):
+        return ""
+    rms = g.get("rms_error_mps") or [math.nan] * 3
+    return (f" The gPC rows' total σ (noise-driven + parametric) is {ts[0]:.3f}, {ts[1]:.3f}, "
+            f"{ts[2]:.3f} m/s (N, E, D) against an RMS error of {rms[0]:.3f}, {rms[1]:.3f}, "
+            f"{rms[2]:.3f} m/s; "
+            f"{100 * cov:.1f} % of their components lie within ±2 total σ.")  # fmt: skip
+
+
 def truth_verdict(summary: dict[str, Any], gpc_name: str) -> str:
-    """Plain words: does the gPC filter's smaller reported variance mean a smaller real spread?"""
+    """Plain words: does the gPC filter's smaller reported variance mean a smaller real spread?
+    And (issue #14 item 5) how its total σ compares with its actual error."""
     lines = []
     for cond, per in summary.items():
         n, g = per["filters"].get("nominal"), per["filters"].get(gpc_name)
         if not n or not g or not n["steps"] or not g["steps"]:
             continue
-        rep = 100 * (1 - (g["reported_sigma_mps"][0] / n["reported_sigma_mps"][0]) ** 2)
+        rep = _pct_less(g["reported_sigma_mps"][0], n["reported_sigma_mps"][0])
+        rep_text = (f"reports {rep:.1f} % less w_N variance than" if math.isfinite(rep) else
+                    "reports a w_N parametric variance of "
+                    f"{g['reported_sigma_mps'][0] ** 2:.1e} m²/s², the study assigning 0 to")  # fmt: skip
         if n["spread_sigma_mps"][0] < 1e-9:  # every flight gives the same error
             lines.append(
-                f"{cond} ({per['flights']} flights): the gPC filter reports {rep:.1f} % less w_N variance "
-                f"than the study assigns the nominal filter, but the actual error is the same in every "
+                f"{cond} ({per['flights']} flights): the gPC filter {rep_text} "
+                f"the nominal filter, but the actual error is the same in every "
                 f"flight for both filters (spread {n['spread_sigma_mps'][0]:.1e} and "
                 f"{g['spread_sigma_mps'][0]:.1e} m/s, round-off): θ does not move the estimate at all."
+                + _total_words(g)
             )
             continue
-        act = 100 * (1 - (g["spread_sigma_mps"][0] / n["spread_sigma_mps"][0]) ** 2)
-        acte = 100 * (1 - (g["spread_sigma_mps"][1] / n["spread_sigma_mps"][1]) ** 2)
+        act = _pct_less(g["spread_sigma_mps"][0], n["spread_sigma_mps"][0])
+        acte = _pct_less(g["spread_sigma_mps"][1], n["spread_sigma_mps"][1])
         dh = g["hrms_mps"] - n["hrms_mps"]
         lines.append(
-            f"{cond} ({per['flights']} flights): the gPC filter reports {rep:.1f} % less w_N variance than "
-            f"the study assigns the nominal filter; the actual spread of the w_N error across flights is "
+            f"{cond} ({per['flights']} flights): the gPC filter {rep_text} "
+            f"the nominal filter; the actual spread of the w_N error across flights is "
             f"{act:.1f} % {'smaller' if act > 0 else 'larger'} (w_E: {acte:.1f} %), and its horizontal "
             f"RMS error is {abs(dh):.3f} m/s {'higher' if dh > 0 else 'lower'} "
-            f"({g['hrms_mps']:.3f} vs {n['hrms_mps']:.3f})."
+            f"({g['hrms_mps']:.3f} vs {n['hrms_mps']:.3f})." + _total_words(g)
         )
     return " ".join(lines)
 
