@@ -70,7 +70,8 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     which.add_argument(
         "--uncertain-params",
         metavar="NAMES",
-        help="uncertain Table 5 coefficients, comma separated (e.g. CX0,CZ0,Cm0), or 'all'",
+        help="uncertain airframe coefficients, comma separated (e.g. CX0,CZ0,Cm0; any coefficient "
+        "of docs/airframe-schema.md the airframe gives a sigma), or 'all' (every one with sigma > 0)",
     )
     p.add_argument("--order", type=int, default=2, help="gPC order p (default 2)")
     p.add_argument(

@@ -4,6 +4,13 @@ Jacobians by complex step, exact to round-off: df/dx_j = Im f(x + i h e_j) / h w
 Because the aerodynamic model is linear in theta (Eq. 22), f = f_bar + sum_i g_i theta_i and
 dA/dtheta_i = dg_i/dx (Eq. 24) is computed exactly as the complex-step Jacobian of
 f(x; e_i) - f(x; 0). All partials are taken at ONE trim, the mean-parameter trim (as Table 3).
+
+Every coefficient of the airframe schema has its sensitivity (dA has one slice per
+`COEFFICIENT_NAMES` entry). C_m_alpha_dot multiplies alpha_dot, which the other coefficients
+move, so f is affine in each theta_i with the others fixed but not linear in theta
+(offline_synth.dynamics): for C_m_alpha_dot's own slice, and for every slice when its mean is
+nonzero, g_i = f(x; mu + e_i) - f(x; mu) is the exact partial df/dtheta_i at the mean and
+dA/dtheta_i its Jacobian; A_at(theta) is then first order in theta - mu.
 """
 
 from __future__ import annotations
@@ -14,7 +21,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from offline_synth.airframe import COEFFICIENT_NAMES, Airframe
-from offline_synth.dynamics import N_INPUTS, N_STATES, N_WIND, ModelConstants, derivatives
+from offline_synth.dynamics import (
+    IDX,
+    N_INPUTS,
+    N_STATES,
+    N_WIND,
+    ModelConstants,
+    derivatives,
+    uses_alpha_dot,
+)
 from offline_synth.trim import TrimResult, trim
 
 _H = 1e-30
@@ -35,7 +50,8 @@ def complex_step_jacobian(fun: Callable[[np.ndarray], np.ndarray], z0: np.ndarra
 class Linearization:
     """A, B, Pi at the mean-parameter trim, and their exact sensitivities to each theta_i.
 
-    dA[i] = dA/dtheta_i (Eq. 24), shape (23, 12, 12); likewise dB (23, 12, 4), dPi (23, 12, 3).
+    dA[i] = dA/dtheta_i (Eq. 24), shape (m, 12, 12) with m = len(COEFFICIENT_NAMES); likewise
+    dB (m, 12, 4), dPi (m, 12, 3).
     """
 
     trim: TrimResult
@@ -85,7 +101,7 @@ def _jacobians(
 
 
 def linearize(af: Airframe, trim_result: TrimResult | None = None) -> Linearization:
-    """Eq. (16) at the mean-parameter trim, plus Eq. (24) sensitivities for all 23 coefficients."""
+    """Eq. (16) at the mean-parameter trim, plus Eq. (24) sensitivities for every coefficient."""
     tr = trim(af) if trim_result is None else trim_result
     mc = ModelConstants.from_airframe(af)
     theta_mean = af.theta_mean
@@ -96,20 +112,23 @@ def linearize(af: Airframe, trim_result: TrimResult | None = None) -> Linearizat
     dB = np.empty((m, N_STATES, N_INPUTS))
     dPi = np.empty((m, N_STATES, N_WIND))
     # f(x; theta) - f(x; 0) with theta = e_i is exactly g_i(x) (Eq. 22); its Jacobian is Eq. (24).
-    zero = np.zeros(m)
+    # C_m_alpha_dot's own term, and every term when its mean is nonzero: f(x; mu + e_i) -
+    # f(x; mu), the exact partial at the mean (docstring: alpha_dot depends on theta).
+    bilinear = uses_alpha_dot(theta_mean)
     w0 = np.zeros(N_WIND)
     for i in range(m):
-        e_i = np.zeros(m)
-        e_i[i] = 1.0
+        zero = theta_mean if bilinear or i == IDX["Cmad"] else np.zeros(m)
+        e_i = zero.copy()
+        e_i[i] += 1.0
 
-        def g_x(x: np.ndarray, e: np.ndarray = e_i) -> np.ndarray:
-            return derivatives(x, tr.u, w0, e, rho, mc) - derivatives(x, tr.u, w0, zero, rho, mc)
+        def g_x(x: np.ndarray, e: np.ndarray = e_i, z: np.ndarray = zero) -> np.ndarray:
+            return derivatives(x, tr.u, w0, e, rho, mc) - derivatives(x, tr.u, w0, z, rho, mc)
 
-        def g_u(u: np.ndarray, e: np.ndarray = e_i) -> np.ndarray:
-            return derivatives(tr.x, u, w0, e, rho, mc) - derivatives(tr.x, u, w0, zero, rho, mc)
+        def g_u(u: np.ndarray, e: np.ndarray = e_i, z: np.ndarray = zero) -> np.ndarray:
+            return derivatives(tr.x, u, w0, e, rho, mc) - derivatives(tr.x, u, w0, z, rho, mc)
 
-        def g_w(w: np.ndarray, e: np.ndarray = e_i) -> np.ndarray:
-            return derivatives(tr.x, tr.u, w, e, rho, mc) - derivatives(tr.x, tr.u, w, zero, rho, mc)
+        def g_w(w: np.ndarray, e: np.ndarray = e_i, z: np.ndarray = zero) -> np.ndarray:
+            return derivatives(tr.x, tr.u, w, e, rho, mc) - derivatives(tr.x, tr.u, w, z, rho, mc)
 
         dA[i] = complex_step_jacobian(g_x, tr.x)
         dB[i] = complex_step_jacobian(g_u, tr.u)

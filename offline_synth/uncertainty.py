@@ -3,7 +3,8 @@
 Two ways to choose what is uncertain:
 - `entries` (the paper's way, Section V.D): chosen entries of A, each an independent standard
   variable: A(xi) = A0 + sum_k s_k xi_k E_(p_k, q_k) with s_k = sigma(A_pq) of Eq. (26).
-- `params` (beyond the paper): chosen coefficients theta_i of Table 5, theta_i = mu_i + s_i xi_i;
+- `params` (beyond the paper): chosen coefficients theta_i of the airframe (Table 5's, or any
+  other of the schema, docs/airframe-schema.md, given a sigma), theta_i = mu_i + s_i xi_i;
   A(xi) = A0 + sum_k s_k xi_k dA/dtheta_k (Eq. 24), and likewise B and Pi, so every entry a
   coefficient moves is moved together (correlated entries).
 For a uniform family xi_k is uniform on [-1, 1] (variance 1/3), so s_k = sqrt(3) sigma_k.
@@ -101,7 +102,11 @@ def entries_model(
 
 
 def params_model(lin: Linearization, params: Sequence[str], family: str = "hermite") -> UncertainModel:
-    """Beyond the paper: uncertain physical coefficients of Table 5 (correlated entries)."""
+    """Beyond the paper: uncertain physical coefficients of the airframe (correlated entries).
+
+    Any coefficient of `COEFFICIENT_NAMES` with sigma > 0 in the airframe file; each moves A, B
+    and Pi by its exact sensitivity at the mean trim (Eq. 24, offline_synth.linearize).
+    """
     A_list, B_list, P_list, scales, labels = [], [], [], [], []
     for name in params:
         if name not in COEFFICIENT_NAMES:
@@ -147,5 +152,5 @@ def parse_params(text: str) -> list[str]:
 
 
 def all_uncertain_params(lin: Linearization) -> list[str]:
-    """Every coefficient with sigma > 0 (22 of Table 5's 23: C_Xa has sigma 0)."""
+    """Every coefficient with sigma > 0 (the MTD: 22 of Table 5's 23, C_Xa has sigma 0)."""
     return [n for n, s in zip(COEFFICIENT_NAMES, lin.theta_std) if s > 0]

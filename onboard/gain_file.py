@@ -44,6 +44,13 @@ key over the 64 ASCII hex digits of ``checksum`` (``synth --sign-key``; the runt
 ``--gain-key`` refuses a gain without a valid one). Version 1 files (no ``checksum``: their
 metadata is not covered) are still read, with a one-line warning on stderr.
 
+Schema version 3 (issue #15 item 1) widens ``actuator_mapping``: besides version 2's form (one
+output list, one ``surface_max_rad`` and one sign per surface input) it may be the surfaces
+form, a limit, sign, outputs and mix row per surface (V-tails, split ailerons, elevons) and
+any number of motors: onboard.actuators, which is also what reads the outputs back into
+u = [dT, da, de, dr]. The checksum, its prefix and the signature are version 2's. Maps the
+version 2 form can say are written in it; version 2 files read and step exactly as before.
+
 Before anything is allocated the reader checks the zip directory (known member names,
 sizes under ``max_bytes`` in total, compression ratio) and every member's ``.npy`` header
 (dtype, shape, size) against the metadata; metadata JSON is limited in size and nesting
@@ -77,6 +84,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from onboard.actuators import InputMap, MappingError, Surface, mapping_problem
 from onboard.errors import GainFileError
 from onboard.gain_format import (
     ARRAY_NAMES,
@@ -108,17 +116,16 @@ from onboard.keys import KEY_BYTES, load_key
 __all__ = [
     "ARRAY_NAMES", "CHECKSUM_KEY", "DEFAULT_MAX_MB", "FLOAT_ARRAYS", "INT_ARRAYS", "KEY_BYTES",
     "MAX_COMPRESSION_RATIO", "MAX_META_BYTES", "MAX_META_DEPTH", "META_KEY", "N_WIND",
-    "SCHEMA_VERSION", "SIGNATURE_KEY", "GainFile", "GainMeta", "arrays_sha256",
-    "block_rigid_body_indices", "gain_signature", "graded_lex_multi_indices", "hermite_norms",
-    "load_gain_key", "meta_checksum", "names_with_units", "read_gain_file", "synthetic_gain",
-    "write_gain_file",
+    "SCHEMA_VERSION", "SIGNATURE_KEY", "GainFile", "GainMeta", "InputMap", "MappingError",
+    "Surface", "arrays_sha256", "block_rigid_body_indices", "gain_signature",
+    "graded_lex_multi_indices", "hermite_norms", "load_gain_key", "mapping_problem",
+    "meta_checksum", "names_with_units", "read_gain_file", "synthetic_gain", "write_gain_file",
 ]  # fmt: skip
 
 
 _CHECKSUM_PREFIX = b"windgpc gain file v2\0"
 
 N_WIND = 3  # wind components per gPC coefficient (track-frame x, y, z)
-
 
 
 @dataclass(frozen=True)
@@ -403,36 +410,6 @@ def write_gain_file(
     return dataclasses.replace(gain, meta=meta)
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 def _header_problem(meta: GainMeta, shapes: Mapping[str, tuple[int, ...]]) -> str | None:
     """Shapes declared by the .npy headers against the metadata, before any allocation."""
     norms = shapes["norms"]
@@ -455,10 +432,6 @@ def _header_problem(meta: GainMeta, shapes: Mapping[str, tuple[int, ...]]) -> st
     if len(shapes["x_trim"]) != 1:
         return f"x_trim must be a vector, got shape {shapes['x_trim']}"
     return None
-
-
-
-
 
 
 def read_gain_file(
@@ -548,8 +521,6 @@ def read_gain_file(
         raise _fail(p, problem)
     _check_expectations(p, gain, expect_airframe_sha256, expect_rate_hz)
     return gain
-
-
 
 
 def _check_expectations(

@@ -20,11 +20,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from onboard.actuators import mapping_problem
 from onboard.errors import GainFileError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """Newest schema version this module reads and the one it writes (1: the checksum covers
-the arrays only; 2: a ``checksum`` member covers the metadata too, optional ``signature``)."""
+the arrays only; 2: a ``checksum`` member covers the metadata too, optional ``signature``;
+3: the actuator mapping may also be the surfaces form of onboard.actuators: per-surface
+limits, mixing, several motors. The checksum and signature are version 2's)."""
 
 CHECKSUM_KEY = "checksum"
 
@@ -232,15 +235,6 @@ _STR_LIST_FIELDS = ("state_names", "state_units", "input_names", "input_units",
 
 
 
-_CHANNEL_KEYS = ("throttle", "aileron", "elevator", "rudder")
-
-
-
-_ACT_NUM_KEYS = ("aileron_sign", "elevator_sign", "rudder_sign", "pwm_min_us", "pwm_max_us",
-                 "pwm_center_us", "surface_max_rad")
-
-
-
 def _is_num(v: object) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -276,18 +270,9 @@ def _meta_type_problem(doc: Mapping[str, Any]) -> str | None:
     m = doc["actuator_mapping"]
     if not isinstance(m, dict) or not m:
         return "metadata key 'actuator_mapping' must be a non-empty object"
-    for k in _CHANNEL_KEYS:
-        ch = m.get(k)
-        if not (isinstance(ch, list) and ch and all(_is_int(c) and 1 <= c <= 255 for c in ch)):
-            return f"actuator_mapping '{k}' must be a non-empty list of channels 1..255"
-    for k in _ACT_NUM_KEYS:
-        if not _is_num(m.get(k)):
-            return f"actuator_mapping '{k}' must be a finite number"
-    if not m["pwm_min_us"] < m["pwm_center_us"] < m["pwm_max_us"]:
-        return "actuator_mapping needs pwm_min_us < pwm_center_us < pwm_max_us"
-    if not m["surface_max_rad"] > 0:
-        return "actuator_mapping 'surface_max_rad' must be positive"
-    return None
+    if "surfaces" in m and doc.get("schema_version", SCHEMA_VERSION) < 3:
+        return "actuator_mapping 'surfaces' needs schema_version 3"
+    return mapping_problem(m)
 
 
 

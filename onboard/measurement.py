@@ -1,7 +1,8 @@
 """The measurement builder: what one valid step feeds the filter, du (4) and dy (n_y).
 
 - u = [dT, da, de, dr] from the actuator outputs, with the gain file's mapping (PWM or
-  normalized outputs, several channels per input averaged);
+  normalized outputs; onboard.actuators: per-surface limits, several outputs of one surface
+  averaged, mixed surfaces such as a V-tail's ruddervators un-mixed);
 - du = u - u_ref and the pitch reference theta_ref about the trim (the model's trim, or the
   running mean in valid flight: see :meth:`MeasurementBuilder.build`);
 - dy: the rigid-body perturbations in the segment's track frame (onboard.frames.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from onboard.actuators import InputMap
 from onboard.estimator_types import EstimatorConfig
 from onboard.frames import Segment, heading_residual_rates, measurement_perturbation
 from onboard.gain_file import GainFile
@@ -40,7 +42,7 @@ class MeasurementBuilder:
         self._u_ref: list[float] | None = None  # running [u, theta] trim (see build)
         self._u_ref_t0 = 0.0
         self._heading_res = [0.0, 0.0, 0.0, 0.0]  # integral along, cross (m); last rates (m/s)
-        self._inputs_plan: tuple[object, int, tuple[tuple[int, ...], ...], tuple[float, ...]] | None = None
+        self._inputs_plan: tuple[object, InputMap] | None = None
         self._last_act: ActuatorOutputs | None = None  # inputs of the newest actuator sample, kept
         self._last_u: Inputs | None = None
 
@@ -72,44 +74,14 @@ class MeasurementBuilder:
         return u
 
     def inputs_of(self, out: Sequence[float], normalized: bool) -> Inputs | None:
-        """:meth:`inputs` of an ActuatorOutputs' ``outputs`` and ``normalized``."""
+        """:meth:`inputs` of an ActuatorOutputs' ``outputs`` and ``normalized``: through the
+        gain's actuator map (onboard.actuators.InputMap, compiled once per mapping), which
+        un-mixes mixed surfaces (a V-tail's ruddervators into de and dr)."""
         m = self.amap
         plan = self._inputs_plan
         if plan is None or plan[0] is not m:  # the mapping's constants, once per mapping
-            chans = [*m["aileron"], *m["elevator"], *m["rudder"], *m["throttle"]]
-            idx = tuple(tuple(c - 1 for c in m[k]) for k in ("throttle", "aileron", "elevator", "rudder"))
-            signs = tuple(m[f"{k}_sign"] for k in ("aileron", "elevator", "rudder"))
-            self._inputs_plan = plan = (m, max(chans), idx, signs)
-        _, max_chan, idx, signs = plan
-        if max_chan > len(out):
-            return None
-        pmin, pmax, pc = m["pwm_min_us"], m["pwm_max_us"], m["pwm_center_us"]
-        smax = m["surface_max_rad"]
-        if not normalized and len(idx[0]) == len(idx[1]) == len(idx[2]) == len(idx[3]) == 1:
-            # one channel each (the common mapping): the loop below, in line (0 + x: its sum)
-            half = 0.5 * (pmax - pmin)
-            sa, se, sr = signs
-            return (
-                ((0 + out[idx[0][0]]) - pmin) / (pmax - pmin),
-                ((0 + out[idx[1][0]]) - pc) / half * smax * sa,
-                ((0 + out[idx[2][0]]) - pc) / half * smax * se,
-                ((0 + out[idx[3][0]]) - pc) / half * smax * sr,
-            )
-
-        means = []  # of the throttle, aileron, elevator, rudder channels: sum(...) / len(...)
-        for ch in idx:
-            total: float = 0  # an int, as sum() starts
-            for i in ch:
-                total += out[i]
-            means.append(total / len(ch))
-        if normalized:  # surfaces -1..1, motors 0..1 (PX4 actuator_servos / _motors)
-            thr = means[0]
-            surf = [mean * smax * sign for mean, sign in zip(means[1:], signs, strict=True)]
-        else:
-            half = 0.5 * (pmax - pmin)
-            thr = (means[0] - pmin) / (pmax - pmin)
-            surf = [(mean - pc) / half * smax * sign for mean, sign in zip(means[1:], signs, strict=True)]
-        return (thr, surf[0], surf[1], surf[2])
+            self._inputs_plan = plan = (m, InputMap.from_mapping(m))
+        return plan[1].inputs_of(out, normalized)
 
     # ------------------------------------------------------------------ perturbations
     def build(

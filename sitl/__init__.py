@@ -10,6 +10,7 @@ Imports offline_synth (the shared model) and nothing of study; see ARCHITECTURE.
 "Simulation".
 """
 
-from sitl.scenario import SCENARIOS, FlightConfig, FlightSummary, fly, stream_udp
+from sitl.flight import fly
+from sitl.scenario import SCENARIOS, FlightConfig, FlightSummary, stream_udp
 
 __all__ = ["SCENARIOS", "FlightConfig", "FlightSummary", "fly", "stream_udp"]

@@ -156,6 +156,14 @@ class Nominal:
     pitch_eff: float
     yaw_eff: float
     qbar_ref_pa: float
+    # The airframe's own rate damping at q_bar_ref (-d p_dot / d p, -d q_dot / d q; 1/s). When
+    # set, the rate loops add it as feedforward of the commanded rate, so that a heavily damped
+    # airframe (a light, long-winged one: the Talon's roll damping is ~46 /s) holds the
+    # commanded rate without waiting for the integrator: p_dot = E da - D p with
+    # da = (K e_p + i_p + D p_cmd) / E gives p_dot = (K + D)(p_cmd - p) + i_p, the feedback
+    # gain on p staying K. 0 (the MTD): the loops as tuned for it, unchanged.
+    roll_damping_per_s: float = 0.0
+    pitch_damping_per_s: float = 0.0
 
 
 class Autopilot:
@@ -262,8 +270,17 @@ class Autopilot:
         ep, eq, er = p_cmd - p, q_cmd - q, r_cmd - r
         self.i_p = max(min(self.i_p + gn.roll_rate_i * ep * dt, 20.0), -20.0)
         self.i_q = max(min(self.i_q + gn.pitch_rate_i * eq * dt, 40.0), -40.0)
-        da = (gn.roll_rate_p * ep + self.i_p) / self.nom.roll_eff * scale
-        de = (gn.pitch_rate_p * eq + self.i_q) / self.nom.pitch_eff * scale + (self.nom.elevator_trim_rad)
+        if self.nom.roll_damping_per_s or self.nom.pitch_damping_per_s:
+            # feedforward of the airframe's damping (Nominal), scaled like E by q_bar_ref/q_bar
+            # (a first-order approximation: the damping grows with V, E with V^2)
+            ff_p = self.nom.roll_damping_per_s * p_cmd
+            ff_q = self.nom.pitch_damping_per_s * q_cmd
+            da = (gn.roll_rate_p * ep + self.i_p + ff_p) / self.nom.roll_eff * scale
+            de_trim = self.nom.elevator_trim_rad
+            de = (gn.pitch_rate_p * eq + self.i_q + ff_q) / self.nom.pitch_eff * scale + de_trim
+        else:
+            da = (gn.roll_rate_p * ep + self.i_p) / self.nom.roll_eff * scale
+            de = (gn.pitch_rate_p * eq + self.i_q) / self.nom.pitch_eff * scale + (self.nom.elevator_trim_rad)
         dr = gn.yaw_rate_p * er / self.nom.yaw_eff * scale
         del psi
         return [thr, da, de, dr]

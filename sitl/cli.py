@@ -17,15 +17,16 @@ from dataclasses import asdict
 from offline_synth.errors import WindGpcSynthError
 from sitl.demo import add_demo_arguments, run_demo
 from sitl.errors import SitlError
+from sitl.flight import fly
 from sitl.options import Parser, add_flight_options, config_from_args, glue_negative_values
-from sitl.scenario import fly
 
 
 def build_parser() -> argparse.ArgumentParser:
     """`python -m sitl` with its two subcommands, `fly` and `demo`."""
     parser = Parser(prog="python -m sitl", description=(
-        "Software-in-the-loop flight of the nonlinear MTD in gusty wind, streaming PX4-like "
-        "MAVLink 2, with the true wind and states."))  # fmt: skip
+        "Software-in-the-loop flight of the nonlinear MTD (or, with --engine jsbsim, a JSBSim "
+        "aircraft: Rascal110, Talon) in gusty wind, streaming PX4-like MAVLink 2, with the true "
+        "wind and states."))  # fmt: skip
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     f = sub.add_parser("fly", help="fly a scenario; write tlog / truth, stream UDP")
     add_flight_options(f, duration=300.0)
@@ -39,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_flight_options(d, duration=240.0)
     add_demo_arguments(d)
-    d.set_defaults(params="sampled", wind=(3.0, -2.0, 0.0), speed=8.0)
+    # params: sampled for the windgpc engine, nominal for a JSBSim aircraft (demo.run_demo)
+    d.set_defaults(params=None, wind=(3.0, -2.0, 0.0), speed=8.0)
     return parser
 
 
@@ -50,9 +52,10 @@ def _cmd_fly(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(asdict(s), indent=2, default=str))
     else:
+        what = f"JSBSim {cfg.aircraft}" if cfg.engine == "jsbsim" else f"theta draws {s.draws}"
         print(
             f"flew {s.scenario} for {s.duration_s:.1f} s in {s.wall_s:.2f} s "
-            f"({s.speedup:.1f}x real time); theta draws {s.draws}; "
+            f"({s.speedup:.1f}x real time); {what}; "
             f"cross-track on straights rms {s.rms_cross_track_straight_m:.2f} m, "
             f"max {s.max_abs_cross_track_straight_m:.2f} m; "
             f"airspeed {s.airspeed_mean_mps:.2f}+-{s.airspeed_std_mps:.2f} m/s"

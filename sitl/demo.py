@@ -24,8 +24,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from sitl.errors import SitlError
+from sitl.flight import fly
 from sitl.options import config_from_args
-from sitl.scenario import fly
 from sitl.score import read_estimates, read_truth, score
 
 
@@ -57,6 +57,8 @@ def run_demo(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise SitlError(f"cannot create {out}: {exc.strerror}") from None
+    if args.params is None:  # the demo's default: a Table 5 draw of the MTD, a JSBSim model as it is
+        args.params = "nominal" if args.engine == "jsbsim" else "sampled"
     args.tlog = args.tlog or str(out / "flight.tlog")
     args.truth = args.truth or str(out / "truth.csv")
     port = _free_udp_port()

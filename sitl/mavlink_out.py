@@ -130,7 +130,7 @@ class MavlinkOut:
     def __init__(
         self,
         home: Home,
-        actuators: ActuatorMap,
+        actuators: ActuatorMap | None,  # the airframe's map (None: a JSBSim aircraft, PWM made by its engine)
         epoch_unix_us: int,
         sinks: Sequence[Sink],
         rates_hz: dict[int, float] | None = None,

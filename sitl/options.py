@@ -18,7 +18,7 @@ from pathlib import Path
 
 from sitl.errors import SitlError
 from sitl.faults import FAULT_HELP, parse_faults
-from sitl.scenario import PARAM_MODES, SCENARIOS, FlightConfig, message_ids
+from sitl.scenario import ENGINES, PARAM_MODES, SCENARIOS, TURBULENCE_MODELS, FlightConfig, message_ids
 from sitl.wind import TURBULENCE_LEVELS
 
 # `--wind -3,5,0`: argparse would take "-3,5,0" for an option; a value that looks like a
@@ -132,6 +132,22 @@ def add_flight_options(p: argparse.ArgumentParser, *, duration: float) -> None:
     )
     p.add_argument("--params", default="nominal", help="nominal | sampled (Table 5 draw)")
     p.add_argument("--airframe", default=None, help="airframe TOML (default: shipped MTD)")
+    p.add_argument(
+        "--engine", default="windgpc", choices=ENGINES,
+        help="flight model: windgpc (the shared nonlinear model of --airframe, default) or jsbsim "
+        "(a JSBSim aircraft, --aircraft; needs windgpc[jsbsim]): trimmed by flying, the same "
+        "autopilot, streams, tlog and truth",
+    )  # fmt: skip
+    p.add_argument(
+        "--aircraft", default=None, metavar="NAME|DIR",
+        help="with --engine jsbsim: a shipped aircraft (Rascal110, default; Talon) or a JSBSim "
+        "aircraft directory DIR holding DIR/<name>.xml",
+    )  # fmt: skip
+    p.add_argument(
+        "--turbulence-model", default="jsbsim", choices=TURBULENCE_MODELS,
+        help="with --engine jsbsim: whose turbulence at the --turbulence level: jsbsim (its Milspec "
+        "Dryden, with rotational components; default) or sitl (sitl's frozen Dryden field)",
+    )  # fmt: skip
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]", help=FAULT_HELP)
 
 
@@ -147,6 +163,17 @@ def config_from_args(a: argparse.Namespace) -> FlightConfig:
         raise SitlError(f"--speed must be > 0, got {a.speed:g}")
     if not a.duration > 0:
         raise SitlError(f"--duration must be > 0 s, got {a.duration:g}")
+    if a.engine == "jsbsim":
+        if a.params != "nominal" or a.airframe is not None:
+            raise SitlError("--engine jsbsim flies its JSBSim model as it is: --params sampled and "
+                            "--airframe are for --engine windgpc")  # fmt: skip
+        from offline_synth.jsbsim.model import jsbsim_available, resolve_aircraft
+
+        resolve_aircraft(a.aircraft or "Rascal110")  # a bad name or directory: one line, exit 2
+        if not jsbsim_available():
+            raise SitlError("--engine jsbsim needs JSBSim: pip install 'windgpc[jsbsim]'")
+    elif a.aircraft is not None or a.turbulence_model != "jsbsim":
+        raise SitlError("--aircraft and --turbulence-model need --engine jsbsim")
     _writable(a.tlog, "tlog")
     _writable(a.truth, "truth")
     if a.truth:
@@ -169,4 +196,7 @@ def config_from_args(a: argparse.Namespace) -> FlightConfig:
         realtime=a.realtime,
         speed=a.speed,
         faults=parse_faults(a.fault, message_ids()),
+        engine=a.engine,
+        aircraft=(a.aircraft or "Rascal110") if a.engine == "jsbsim" else None,
+        turbulence_model=a.turbulence_model,
     )

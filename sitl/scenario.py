@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path as FsPath
 
@@ -37,6 +37,13 @@ from sitl.wind import TURBULENCE_LEVELS, WindConfig, WindModel
 
 SCENARIOS: tuple[str, ...] = ("passes", "box", "loiter")
 PARAM_MODES: tuple[str, ...] = ("nominal", "sampled")
+#: windgpc: the shared nonlinear model (sitl.vehicle); jsbsim: a JSBSim aircraft (sitl/engine_jsbsim.py)
+ENGINES: tuple[str, ...] = ("windgpc", "jsbsim")
+#: Whose turbulence a JSBSim flight meets: JSBSim's own Milspec Dryden (with its rotational
+#: components) or sitl's frozen Dryden field (sitl.wind), fed to JSBSim as its wind.
+TURBULENCE_MODELS: tuple[str, ...] = ("jsbsim", "sitl")
+#: FlightConfig fields of the engine choice; the MTD's sidecar leaves them out (unchanged bytes).
+ENGINE_FIELDS: tuple[str, ...] = ("engine", "aircraft", "turbulence_model")
 DEFAULT_EPOCH_UNIX_US = 1_700_000_000_000_000  # fixed so that fast runs are reproducible
 
 
@@ -76,8 +83,21 @@ class FlightConfig:
     speed: float = 1.0  # with realtime: pace at this multiple of the wall clock
     epoch_unix_us: int | None = None  # None: fixed epoch when fast, wall clock when realtime
     faults: tuple[FaultSpec, ...] = ()  # sitl.faults: injected link / autopilot faults
+    engine: str = "windgpc"  # ENGINES; fly it with sitl.flight.fly
+    aircraft: str | None = None  # jsbsim: a shipped name (Rascal110, Talon) or a directory
+    turbulence_model: str = "jsbsim"  # jsbsim engine only: TURBULENCE_MODELS
 
     def validate(self) -> None:
+        if self.engine not in ENGINES:
+            raise ScenarioError(f"unknown engine {self.engine!r} (choose from {', '.join(ENGINES)})")
+        if self.turbulence_model not in TURBULENCE_MODELS:
+            raise ScenarioError(f"unknown turbulence model {self.turbulence_model!r} "
+                                f"(choose from {', '.join(TURBULENCE_MODELS)})")  # fmt: skip
+        if self.engine == "jsbsim" and (self.params != "nominal" or self.airframe_path is not None):
+            raise ScenarioError("a JSBSim aircraft flies its own model: --params sampled and --airframe "
+                                "are for the windgpc engine")  # fmt: skip
+        if self.engine == "windgpc" and self.aircraft is not None:
+            raise ScenarioError("--aircraft needs --engine jsbsim")
         if self.scenario not in SCENARIOS:
             raise ScenarioError(f"unknown scenario {self.scenario!r} (choose from {', '.join(SCENARIOS)})")
         if self.turbulence not in TURBULENCE_LEVELS:
@@ -187,16 +207,17 @@ def true_parameters(
     raise ParameterDrawError(f"no trimmable Table 5 draw in {max_draws} draws")
 
 
+def _declared(af: Airframe, theta: Iterable[float]) -> dict[str, float]:
+    """θ by name, the coefficients the airframe file declares only (the schema's others are 0)."""
+    return {c.name: float(v) for c, v in zip(af.coefficients, theta, strict=True) if c.declared}
+
+
 def nominal_tuning(af: Airframe, tr: TrimResult) -> Nominal:
     """Trim and control effectiveness of the nominal airframe (what the autopilot is tuned on)."""
     th = dict(zip(COEFFICIENT_NAMES, af.theta_mean))
     rho, V = tr.rho_kg_m3, tr.airspeed_mps
     qbar = 0.5 * rho * V * V
-    p = af.propulsion
-    n = tr.u[0] * p.max_rev_per_s
-    dT_dthr = (
-        p.n_props * rho * p.diameter_m**3 * p.ct0 * (2 * n * p.diameter_m - tr.x[6] / p.j0) * p.max_rev_per_s
-    )
+    dT_dthr = tr.dthrust_dthrottle_N  # (any propulsion model: offline_synth.trim)
     I = af.inertia_kg_m2
     S, b, c = af.area_m2, af.span_m, af.chord_m
     return Nominal(
@@ -232,8 +253,8 @@ def sidecar_meta(cfg: FlightConfig, af: Airframe, tp: TruthParameters, wind: Win
         "seed": cfg.seed,
         "params": cfg.params,
         "draws": tp.draws,
-        "theta": {n: float(v) for n, v in zip(COEFFICIENT_NAMES, tp.theta)},
-        "theta_nominal": {n: float(v) for n, v in zip(COEFFICIENT_NAMES, af.theta_mean)},
+        "theta": _declared(af, tp.theta),
+        "theta_nominal": _declared(af, af.theta_mean),
         "trim": tp.trim.to_dict(),
         "airframe": {"name": af.name, "source": af.source, "sha256": af.sha256},
         "wind": {
@@ -245,7 +266,7 @@ def sidecar_meta(cfg: FlightConfig, af: Airframe, tp: TruthParameters, wind: Win
             "dryden": asdict(wind.params),
         },
         "home": asdict(cfg.home),
-        "config": {k: v for k, v in d.items() if k not in ("home",)},
+        "config": {k: v for k, v in d.items() if k not in ("home", *ENGINE_FIELDS)},
     }
 
 
@@ -261,8 +282,11 @@ def fly(
 ) -> FlightSummary:
     """Fly one scenario in-process; writes the tlog / truth CSV / sidecar when paths are set,
     streams over UDP when `udp_target` is set. `stop` ends the flight early (checked every
-    step); `on_ready(local_udp_address)` is called once the outputs are open."""
+    step); `on_ready(local_udp_address)` is called once the outputs are open. The windgpc
+    engine only: sitl.flight.fly flies either engine."""
     cfg.validate()
+    if cfg.engine != "windgpc":
+        raise ScenarioError(f"scenario.fly flies the windgpc engine: fly {cfg.engine!r} with sitl.flight.fly")
     af = load_airframe(cfg.airframe_path)
     ss = np.random.SeedSequence(cfg.seed)
     rng_theta, rng_wind, rng_sens = (np.random.default_rng(s) for s in ss.spawn(3))
@@ -418,7 +442,7 @@ def _loop(  # type: ignore[no-untyped-def]
         "wall_s": wall,
         "speedup": sim_t / wall if wall > 0 else math.inf,
         "draws": tp.draws,
-        "theta": {n: float(v) for n, v in zip(COEFFICIENT_NAMES, tp.theta)},
+        "theta": _declared(af, tp.theta),
         "messages_sent": {names.get(m, str(m)): c for m, c in sorted(out.sent.items())},
         "messages_received": dict(out.received),
         "max_abs_cross_track_straight_m": float(np.max(xt)),

@@ -4,11 +4,16 @@
 (same equations, same order of operations where it matters) with the wind-rate term of the full
 Eq. (13c), -R_BI w_dot, that Assumption 1 drops. It exists only for speed (the numpy version
 costs ~70 us a call, this one ~10 us); tests/sitl/test_vehicle.py checks that the two agree to
-1e-12 on random states, so there is one model.
+1e-12 on random states, so there is one model. It transcribes Table 5's model (the MTD's:
+linear_ct_j propulsion along body x); an airframe or a theta that uses any other term of the
+schema (docs/airframe-schema.md: lift and drag, C_m_alpha_dot, the thrust line, other
+propulsion) is integrated by `offline_synth.dynamics.derivatives` itself, the same model.
 
 Actuators: first-order lag toward the (limited) command, exact over each step, then held
-constant over the RK4 step. The wind is linear over each step (total wind at both ends), so
-w(t) and w_dot enter the RK4 stages consistently.
+constant over the RK4 step. The limit is the airframe's actuator map: each surface within its
+own deflection limit (and ActuatorConfig.surface_max_rad), mixed surfaces (a V-tail) clipped
+surface by surface and un-mixed. The wind is linear over each step (total wind at both ends),
+so w(t) and w_dot enter the RK4 stages consistently.
 """
 
 from __future__ import annotations
@@ -19,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offline_synth.airframe import COEFFICIENT_NAMES, Airframe
-from offline_synth.dynamics import ModelConstants
+from offline_synth.airframe import COEFFICIENT_NAMES, TABLE5_NAMES, ActuatorMap, Airframe
+from offline_synth.dynamics import ModelConstants, derivatives, forces_moments
 
 FloatSeq = Sequence[float] | np.ndarray
 
@@ -29,7 +34,7 @@ _EXPECTED_ORDER = (
     "CX0", "CXa", "CXa2", "CXde", "CZ0", "CZa", "CZq", "Cm0", "Cma", "Cmq", "Cmde",
     "CYb", "CYp", "CYr", "CYda", "CYdr", "Clb", "Clp", "Clda", "Cnb", "Cnr", "Cnda", "Cndr",
 )  # fmt: skip
-if tuple(COEFFICIENT_NAMES) != _EXPECTED_ORDER:  # pragma: no cover - guards a shared-model change
+if tuple(TABLE5_NAMES) != _EXPECTED_ORDER or COEFFICIENT_NAMES[:23] != TABLE5_NAMES:  # pragma: no cover
     raise ImportError("offline_synth.airframe.COEFFICIENT_NAMES changed order; update sitl.vehicle")
 
 
@@ -48,6 +53,8 @@ class FastConstants:
     prop_d_m: float
     j0: float
     max_rev_per_s: float
+    model: ModelConstants | None = None  # for the schema's other terms (`derivatives` itself)
+    table5: bool = True  # the propulsion is Table 5's model's (linear_ct_j along body x)
 
     @classmethod
     def from_model(cls, mc: ModelConstants) -> FastConstants:
@@ -66,7 +73,24 @@ class FastConstants:
             prop_d_m=float(mc.prop_diameter_m),
             j0=float(mc.j0),
             max_rev_per_s=float(mc.max_rev_per_s),
+            model=mc,
+            table5=mc.legacy,
         )
+
+
+def _table5(th: Sequence[float], c: FastConstants) -> bool:
+    """True when Table 5's transcription below is the whole model for (theta, constants)."""
+    return c.table5 and not any(th[23:])
+
+
+def _full(x: Sequence[float], u: Sequence[float], w: Sequence[float], wdot: Sequence[float] | None,
+          th: Sequence[float], rho: float, c: FastConstants) -> list[float]:
+    if c.model is None:  # pragma: no cover - from_model always sets it
+        raise ValueError("FastConstants without its ModelConstants cannot integrate schema-2 terms")
+    wd = None if wdot is None else np.asarray(wdot, dtype=float)
+    f = derivatives(np.asarray(x, dtype=float), np.asarray(u, dtype=float), np.asarray(w, dtype=float),
+                    np.asarray(th, dtype=float), rho, c.model, wdot_ned=wd)  # fmt: skip
+    return [float(v) for v in f]
 
 
 def derivatives_fast(
@@ -79,6 +103,8 @@ def derivatives_fast(
     c: FastConstants,
 ) -> list[float]:
     """x_dot of Eq. (13a)-(13d) with the full (13c): ... - R_BI w_dot. Floats only."""
+    if not _table5(th, c):
+        return _full(x, u, w, wdot, th, rho, c)
     phi, tht, psi = x[3], x[4], x[5]
     ur, vr, wr = x[6], x[7], x[8]
     p, q, r = x[9], x[10], x[11]
@@ -142,6 +168,11 @@ def specific_force_body(
 ) -> tuple[float, float, float]:
     """Aerodynamic + propulsive force over mass in body axes (m/s^2): what an accelerometer
     measures (Eq. (10)-(11))."""
+    if not _table5(th, c):
+        assert c.model is not None
+        f, _ = forces_moments(np.asarray(x, dtype=float), np.asarray(u, dtype=float),
+                              np.asarray(th, dtype=float), rho, c.model)  # fmt: skip
+        return (float(f[0]) / c.mass_kg, float(f[1]) / c.mass_kg, float(f[2]) / c.mass_kg)
     ur, vr, wr = x[6], x[7], x[8]
     p, q, r = x[9], x[10], x[11]
     V = math.sqrt(ur * ur + vr * vr + wr * wr)
@@ -162,7 +193,10 @@ def specific_force_body(
 
 @dataclass(frozen=True)
 class ActuatorConfig:
-    """First-order lag time constants (s) and limits. A time constant of 0 means no lag."""
+    """First-order lag time constants (s) and limits. A time constant of 0 means no lag.
+
+    `surface_max_rad` caps every surface; each is also held within its own limit from the
+    airframe's actuator map (`Vehicle.limit`)."""
 
     throttle_tau_s: float = 0.10
     surface_tau_s: float = 0.04
@@ -188,18 +222,16 @@ class Vehicle:
         self.rho = float(af.trim.rho_kg_m3 if rho_kg_m3 is None else rho_kg_m3)
         self.c = FastConstants.from_model(ModelConstants.from_airframe(af))
         self.act = actuators or ActuatorConfig(surface_max_rad=af.actuators.surface_max_rad)
+        self.amap: ActuatorMap = af.actuators
         self.x = [float(v) for v in x0]
         self.u_act = self.limit([float(v) for v in u0])
 
     def limit(self, u: FloatSeq) -> list[float]:
+        """The command within the throttle range and every surface's limit (the actuator map's,
+        capped by ActuatorConfig.surface_max_rad; a mixed surface clipped and un-mixed)."""
         a = self.act
-        s = a.surface_max_rad
-        return [
-            min(max(u[0], a.throttle_min), a.throttle_max),
-            min(max(u[1], -s), s),
-            min(max(u[2], -s), s),
-            min(max(u[3], -s), s),
-        ]
+        da, de, dr = self.amap.limit_surfaces(u, a.surface_max_rad)
+        return [min(max(u[0], a.throttle_min), a.throttle_max), da, de, dr]
 
     def _actuate(self, u_cmd: FloatSeq, dt: float) -> None:
         cmd = self.limit(u_cmd)

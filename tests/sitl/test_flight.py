@@ -103,7 +103,10 @@ def test_truth_record_and_sidecar(passes_flight) -> None:  # type: ignore[no-unt
     # means (sitl/scenario.py true_parameters -> Airframe.theta_mean, read from the shipped
     # offline_synth/data/mtd.toml), one draw; e.g. Cma = -0.444, the paper's Table 5 mean.
     af = load_airframe()
-    nominal = {n: float(v) for n, v in zip(COEFFICIENT_NAMES, af.theta_mean, strict=True)}
+    # (the coefficients the file declares: Table 5's 23; the wider schema's others are 0, unlisted)
+    nominal = {n: float(v) for n, v, c in zip(COEFFICIENT_NAMES, af.theta_mean, af.coefficients, strict=True)
+               if c.declared}  # fmt: skip
+    assert len(nominal) == 23
     assert meta["theta"] == meta["theta_nominal"] == nominal == s.theta
     assert nominal["Cma"] == -0.444
     assert meta["wind"]["lowpass_cutoff_hz"] == 0.05
