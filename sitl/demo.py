@@ -104,7 +104,9 @@ def run_demo(args: argparse.Namespace) -> int:
           f"cross-track on straights rms {s.rms_cross_track_straight_m:.2f} m")  # fmt: skip
     print(f"demo: {sc.line()}")
     print(
-        "demo: mean 1-sigma from parameter uncertainty (N, E, D): "
+        "demo: mean 1-sigma of the valid rows (N, E, D): total "
+        + ", ".join(f"{v:.3f}" for v in sc.mean_total_sigma_ned_mps)
+        + " m/s; from parameter uncertainty alone (>= 20 s rows) "
         + ", ".join(f"{v:.3f}" for v in sc.mean_sigma_ned_mps) + " m/s"
     )
     if rates:

@@ -53,7 +53,12 @@ DURATION_S = 20.0
 T_FAULT = 8.0
 D_FAULT = 3.0
 PERIOD_S = 0.02  # the shipped gains' 50 Hz step
-RECOVERY_S = 1.0  # issue #7: valid estimates within 1 s of good data
+RECOVERY_S = 1.0  # issue #7: the filter runs again within 1 s of good data
+# issue #14 item 4: after a gap a row is valid only once the total horizontal 1-σ is back
+# under the gate's limit (the gap grew the wind part, the rigid-body states restarted); with
+# the wind carried across these 0.02-3 s faults that took 0.4-1.2 s more (measured on these
+# flights, light turbulence), so: valid within 3 s, "converging" rows in between.
+CONVERGED_S = 3.0
 ONSET_S = 0.5  # the rate check's window at 50 Hz (onboard/stream_health.py, rate_window_s)
 CARRY_TOL_MPS = 1.0
 
@@ -168,12 +173,19 @@ def check_outage(run: Run, start: float, end: float, reason: str) -> None:
     check_recovery(run, start, end)
 
 
+def _stepped(r: dict[str, str]) -> bool:
+    """A filter step's row: valid, or still converging (its wind written, not promised)."""
+    return r["valid"] == "1" or r["reason"].startswith("converging")
+
+
 def check_recovery(run: Run, start: float, end: float, *, carried: bool = True) -> None:
     before = [r for r in run.rows if run.t(r) < start and r["valid"] == "1"]
+    stepped = [r for r in run.rows if run.t(r) >= end and _stepped(r)]
     after = [r for r in run.rows if run.t(r) >= end and r["valid"] == "1"]
-    assert before and after
-    assert run.t(after[0]) - end <= RECOVERY_S + 1e-6, (run.t(after[0]), end)
-    w0, w1 = run.wind(before[-1]), run.wind(after[0])
+    assert before and stepped and after
+    assert run.t(stepped[0]) - end <= RECOVERY_S + 1e-6, (run.t(stepped[0]), end)
+    assert run.t(after[0]) - end <= CONVERGED_S + 1e-6, (run.t(after[0]), end)
+    w0, w1 = run.wind(before[-1]), run.wind(stepped[0])
     if carried:
         assert math.dist(w0, w1) < CARRY_TOL_MPS, (w0, w1)
     assert all(r["valid"] == "1" for r in window(run, run.t(after[0]), DURATION_S - 1.0))
@@ -311,7 +323,9 @@ def test_rate_requests_ignored(tmp_path: Path) -> None:
     assert src["requests"]["ATTITUDE"]["rate_hz"] == 50.0
     n_att = src["msg_counts"]["ATTITUDE"]
     assert abs(n_att - 100.0 * DURATION_S) <= 5  # the default rate, not the 50 Hz requested
-    assert all(r["valid"] == "1" for r in window(run, 1.0, DURATION_S - 1.0))
+    # every step from 1 s on: the filter runs (valid, or converging at the start: issue #14)
+    assert all(_stepped(r) for r in window(run, 1.0, DURATION_S - 1.0))
+    assert all(r["valid"] == "1" for r in window(run, CONVERGED_S + 1.0, DURATION_S - 1.0))
 
 
 def test_throttled_streams(tmp_path: Path) -> None:
