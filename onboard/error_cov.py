@@ -18,10 +18,11 @@ terms:
     Σ_floor = diag(a_h² + b_h² σ_w², a_h² + b_h² σ_w², a_v² + b_v² σ_w²)
 
 fitted (coverage of ±1σ and ±2σ per turbulence level and component, with the horizontal RMS
-of all valid rows in moderate turbulence held ≤ 0.42 m/s) on 24 training flights of 180 s
-(`passes` and `box`, seeds 900-902, θ drawn from Table 5, none to severe turbulence) that the
-calibration bench (bench/calibration.py, seeds 1000+) does not fly: K = diag(1.36, 1.36, 0.85),
-a_h = 0.014, b_h = 0.033, a_v = 0.015 m/s, b_v = 0.37 (per m/s of σ_w).
+of all valid rows in moderate turbulence held ≤ 0.42 m/s, no component's ±2σ below 0.89) on
+64 training flights of 180 s (`passes` and `box`, seeds 900-907, θ drawn from Table 5, none to
+severe turbulence, mean winds drawn) that the calibration bench (bench/calibration.py, seeds
+1000+) does not fly: K = diag(1.50, 1.50, 0.38), a_h = 0.021, b_h = 0.036, a_v = 0.019 m/s,
+b_v = 0.44 (per m/s of σ_w).
 
 (the θ bias beyond the gain's own gPC variance, the actuator and pitch-trim referencing of the
 vertical, and the ZOH/Galerkin residuals the error model drops). The row's total covariance is
@@ -71,12 +72,12 @@ class UncertaintyConfig:
     # airspeed's noise and V times the sideslip's and α's error (this 1-σ, rad: 2°)
     triangle_angle_sigma_rad: float = 0.035
     mean_wind_walk_m2ps3: float = 1e-3  # q_m: the mean wind's random walk
-    floor_h_mps: float = 0.014  # a_h
-    floor_h_per_turb: float = 0.033  # b_h (per m/s of σ_w)
-    floor_v_mps: float = 0.015  # a_v
-    floor_v_per_turb: float = 0.37  # b_v
-    transient_inflation_h: float = 1.36  # κ_h
-    transient_inflation_v: float = 0.85  # κ_v
+    floor_h_mps: float = 0.021  # a_h
+    floor_h_per_turb: float = 0.036  # b_h (per m/s of σ_w)
+    floor_v_mps: float = 0.019  # a_v
+    floor_v_per_turb: float = 0.44  # b_v
+    transient_inflation_h: float = 1.50  # κ_h
+    transient_inflation_v: float = 0.38  # κ_v
     update_every_steps: int = 25  # N
     # A row is valid only when the total horizontal 1-σ is below this (None: no such gate)
     converged_sigma_h_mps: float | None = 1.0
