@@ -397,7 +397,8 @@ def test_one_stream_paused_longer_than_max_gap_is_taken_again(box120_tlog: Path)
     dropped for the rest of the run (all rows "stale"). Expected: from 3 s after the pause on,
     the rows' validity is the uncut flight's (the same gating of the same samples) but for the
     few rows where the segment structure shifts (a segment starts anew after the pause: its
-    envelope checks run against another start heading), at most 1 %."""
+    envelope checks run against another start heading, and the convergence gate after the
+    pause's gap), at most 2 %."""
     from onboard.cli import load_gain
     from onboard.estimator import Estimator
     from onboard.records import PositionNed
@@ -420,8 +421,10 @@ def test_one_stream_paused_longer_than_max_gap_is_taken_again(box120_tlog: Path)
     cut = validity([it for it in items if not paused(it)])
     assert len(cut) == len(whole) > 3000
     assert sum(whole.values()) > 1000
-    assert abs(sum(cut.values()) - sum(whole.values())) <= 0.01 * len(whole)  # (before: 0 valid)
-    assert sum(cut[k] == whole[k] for k in whole) >= 0.99 * len(whole)
+    # (before: 0 valid). Since issue #14 the segment after the pause also converges again (its
+    # gap grew the wind's uncertainty): 49 more "converging" rows of 4000 (1.2 %) here
+    assert abs(sum(cut.values()) - sum(whole.values())) <= 0.02 * len(whole)
+    assert sum(cut[k] == whole[k] for k in whole) >= 0.98 * len(whole)
 
 
 async def _watched_link(
