@@ -48,7 +48,77 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(handler=_cmd_linearize)
     _add_synth(sub)
+    _add_airframe(sub)
     return parser
+
+
+AIRFRAME_EPILOG = """\
+How (offline_synth/jsbsim/fit.py): the centre is the trim flown in still air at the model's cruise
+airspeed; the design moves one variable at a time by -2h, -h, +h, +2h (alpha 0.5 deg, beta 1 deg,
+p^ and r^ 0.01, q^ 0.005, each surface input 1 deg, airspeed 1 m/s, bank 30 deg for alpha_dot),
+plus a throttle x airspeed grid for the propulsion. Nothing is read from the model's aerodynamic
+XML: coefficients are least-squares fits of JSBSim's own forces and moments about the CG,
+non-dimensionalised with the model's S, b, c-bar and the dynamic pressure.
+
+Residual of each fit: RMS of (JSBSim - the written file's model) over the range of JSBSim's value
+on the design (C_X .. C_n, thrust, torque), printed and in the file's header.
+
+Sigma of each coefficient: max(F |mean|, F * C, the fit's standard error), Gaussian, with
+F = --sigma-fraction and C = --sigma-floor (default 20 %, so a near-zero coefficient gets 0.002).
+
+Actuators: by default the MTD's AERT order (aileron 1, elevator 2, rudder 3, throttle 4; a V-tail's
+left ruddervator on 2 and right on 3, each de +- dr), 1000-2000 us, surfaces +-500 us about
+1500 us over the model's deflection limits, positive above 1500 us in the MTD's signs: the map
+sitl's JSBSim engine writes.
+
+Example:
+  python -m offline_synth airframe --from-jsbsim Rascal110 --out rascal110.toml
+  python -m offline_synth synth --airframe rascal110.toml --airspeed --out rascal110_gpc_va.npz
+"""
+
+
+def _add_airframe(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "airframe",
+        help="make a windgpc airframe file from a JSBSim model (fitted to JSBSim's own forces)",
+        description="Fly the JSBSim model's trim, evaluate its forces and moments about the CG "
+        "at small perturbations of alpha, beta, p, q, r, each surface, the airspeed and the "
+        "throttle (the airframe frozen), fit windgpc's coefficients and propulsion to them by "
+        "least squares and write an airframe TOML (schema 2, docs/airframe-schema.md) whose "
+        "header comment gives the command, each fit's residual and the file's own trim. "
+        "Needs windgpc[jsbsim].",
+        epilog=AIRFRAME_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--from-jsbsim", required=True, metavar="NAME|DIR",
+                   help="a shipped JSBSim aircraft (Rascal110, Talon) or a JSBSim aircraft directory "
+                        "DIR holding DIR/<DIR's name>.xml (engines in DIR/Engines)")  # fmt: skip
+    p.add_argument("--out", required=True, metavar="FILE", help="airframe TOML to write")
+    p.add_argument("--sigma-fraction", type=float, default=0.2, metavar="F",
+                   help="each coefficient's sigma is max(F |mean|, F * floor, the fit's standard "
+                        "error) (default 0.2)")  # fmt: skip
+    p.add_argument("--sigma-floor", type=float, default=0.01, metavar="C",
+                   help="the |mean| below which a coefficient's sigma is F * C, not F |mean| "
+                        "(default 0.01)")  # fmt: skip
+    p.add_argument("--propulsion", default="electric", choices=("electric", "table"),
+                   help="electric: a constant-power motor and a propeller with quadratic C_T(J), "
+                        "C_P(J) fitted (default); table: the evaluated thrust and torque as a "
+                        "thrust_table (throttle x airspeed)")  # fmt: skip
+    p.add_argument("--channels", metavar="A,E,R,T",
+                   help="autopilot outputs (1..16) of the default map's channels in its order: aileron, "
+                        "elevator (V-tail: left ruddervator), rudder (V-tail: right ruddervator), then "
+                        "each motor (default 1,2,3,4: the MTD's AERT order, what sitl's JSBSim engine "
+                        "writes)")  # fmt: skip
+    p.set_defaults(handler=_cmd_airframe)
+
+
+def _cmd_airframe(args: argparse.Namespace) -> int:
+    from offline_synth.jsbsim.fit_toml import run_airframe_command
+
+    print(run_airframe_command(args.from_jsbsim, args.out, sigma_fraction=args.sigma_fraction,
+                               sigma_floor=args.sigma_floor, propulsion=args.propulsion,
+                               channels=args.channels))  # fmt: skip
+    return 0
 
 
 def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

@@ -13,10 +13,13 @@ and offline_synth/data/jsbsim/PROVENANCE.md. Nothing here reads outside the repo
              surfaces, and the default PWM map (the MTD's AERT channel order).
   flown_trim `trim_by_flying`: JSBSim's own trim fails on these electric-motor models, so
              ramp the throttle up from zero and settle with simple loops.
+  fit        `python -m offline_synth airframe --from-jsbsim`: windgpc's coefficients by least
+             squares on JSBSim's own forces and moments about the CG around the flown trim
+             (no aero XML read), the propulsion fit, the σ rule; fit_toml writes the file.
 
 No jsbsim object leaves `model`: everything crossing its boundary is a frozen dataclass in SI
 units with the frame in the name (NED, body FRD). sitl's `--engine jsbsim` flies through this
-package; `airframe --from-jsbsim` (issue #15, item 3) will fit through it.
+package; `airframe --from-jsbsim` (issue #15, item 3) fits through it (`fit`, `fit_toml`).
 """
 
 from offline_synth.jsbsim.flown_trim import FlownTrim, trim_by_flying

@@ -32,7 +32,7 @@ from onboard.gain_file import (
 from onboard.measurement import MeasurementBuilder
 
 REPO = Path(__file__).resolve().parents[2]
-SHIPPED = sorted((REPO / "onboard" / "data").glob("*.npz"))
+SHIPPED = sorted((REPO / "onboard" / "data").glob("mtd_*.npz"))  # the MTD's gains are schema 2
 
 VTAIL = {
     "throttle": [4], "pwm_min_us": 1000.0, "pwm_max_us": 2000.0, "pwm_center_us": 1500.0,
