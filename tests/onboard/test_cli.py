@@ -35,7 +35,8 @@ gain = tp.gain
 
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
-HEADER = "time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason,var_total_n,var_total_e,var_total_d"  # CSV v2
+HEADER = ("time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason,"  # CSV version 2
+          "var_total_n,var_total_e,var_total_d")
 HEAVY = ("scipy", "cvxpy", "offline_synth", "sitl", "rerun", "mavsdk", "pyulog")
 
 

@@ -57,7 +57,8 @@ def test_csv_header_and_exact_round_trip(tmp_path: Path) -> None:
         for r in rows:
             sink.write(r)
     lines = path.read_text().splitlines()
-    assert lines[0] == "time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason,var_total_n,var_total_e,var_total_d"
+    assert lines[0] == ("time_s,valid,wind_n,wind_e,wind_d,var_n,var_e,var_d,reason,"
+                        "var_total_n,var_total_e,var_total_d")
     assert tuple(lines[0].split(",")) == CSV_HEADER
     parsed = list(csv.DictReader(io.StringIO(path.read_text())))
     assert len(parsed) == len(rows)
