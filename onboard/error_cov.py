@@ -11,7 +11,13 @@ track frame, plus the model-error floor, rotated to NED::
     Σ_k = R_z(ψ_s) [ H P∞ Hᵀ + K G_k (P_s − P∞) G_kᵀ K + Σ_floor ] R_z(ψ_s)ᵀ,   G_k = H F^k
 
 G_k is advanced every ``update_every_steps`` steps (G ← G F^N) and Σ held between updates: the
-transient only decays, so holding it is conservative, and a step costs a counter.
+transient mostly decays, so holding it is conservative but for the first updates after a
+restart from the prior, where it may dip to about 0.95 of the exact value between two updates;
+a step costs a counter. Two more approximations: the Dryden gust states s are not rotated at a
+segment start (the gust field is isotropic horizontally; their cross-covariance with the
+carried wind error is what is lost), and a gain larger than ``max_states`` gets no error model
+(its rows carry no total covariance and are not gated: a filter that large belongs to issue
+#19's reduced-order form).
 K = diag(κ_h, κ_h, κ_v) (``transient_inflation_h``, ``_v``) and the floor are the empirical
 terms:
 
@@ -120,6 +126,7 @@ class ErrorCovariance:
         self._t_last: float | None = None
         self._sw2_seg = 0.0
         self._alt = 76.0
+        self._pending_gap_s = 0.0
         kh, kv = cfg.transient_inflation_h, cfg.transient_inflation_v
         self._k_diag = np.array([kh, kh, kv])
         self.sigma_h_mps = math.inf
@@ -128,6 +135,13 @@ class ErrorCovariance:
     def fresh(self) -> bool:
         """No segment since the start or a reset: the next one starts from the prior."""
         return self._p_s is None
+
+    def note_clock_restart(self, outage_s: float) -> None:
+        """The autopilot rebooted and the wind states are carried: boot times restart, so the
+        next segment's gap is the outage (the receive clock's; the few steps between the
+        first sample and the next segment's start are left out: under a second)."""
+        self._t_last = None
+        self._pending_gap_s = outage_s
 
     def reset(self) -> None:
         """The filter restarted from zero: the next segment starts from the prior."""
@@ -184,11 +198,11 @@ class ErrorCovariance:
         else:
             p = self.current()
             m = self._model = model_for(self.gain, cfg, alt)
-            if self._t_last is not None:
-                dt = t_s - m.period_s - self._t_last
-                if dt > 0.5 * m.period_s:
-                    j, qd = m.gap(dt, sigma_w2, q_m)
-                    p = j @ p @ j.T + qd
+            dt = self._pending_gap_s if self._t_last is None else t_s - m.period_s - self._t_last
+            self._pending_gap_s = 0.0
+            if dt > 0.5 * m.period_s:
+                j, qd = m.gap(dt, sigma_w2, q_m)
+                p = j @ p @ j.T + qd
             rel = r_new.T @ self._r  # old track frame → new (frames.start_segment)
             rot = np.eye(m.n_z)
             for i in range(0, len(m.idx_zeta), 3):

@@ -144,6 +144,8 @@ class Estimator:
         self._cov_na = ErrorCovariance(fallback, ucfg) if self._pair is not None and fallback else None
         self.turbulence = TurbulenceEstimator(ucfg.turbulence, self.period_s, meas.v_trim, 76.0,
                                               ucfg.noise.airspeed_mps)  # fmt: skip
+        self._limit = ucfg.converged_sigma_h_mps
+        self._zeta_fresh = True  # the filters' wind states are zero (start, or a restart)
         self._seed_pending = False
         self._seed_va = True  # the segment's first sample has a good airspeed
         self._tri: np.ndarray | None = None  # the wind triangle at the segment's first sample (NED)
@@ -282,12 +284,17 @@ class Estimator:
         if outage is None or outage > self.cfg.carry_wind_max_s:
             self.filter.reset()
             self._cov.reset()
+            self._zeta_fresh = True
             if self._pair is not None:
                 self._pair.na.reset()
                 self._na_start = self.counters.valid_steps
             if self._cov_na is not None:
                 self._cov_na.reset()
             self._segment = None
+        else:  # the wind carried: the trackers' clock restarts, the outage is their next gap
+            for tr in (self._cov, self._cov_na):
+                if tr is not None:
+                    tr.note_clock_restart(outage)
         # else: keep the state and the old segment; _new_segment carries the wind states (rotated)
         self.gate.restart()
         self.turbulence.restart()
@@ -368,7 +375,8 @@ class Estimator:
                            None if self.amsl_of_z0_m is None else self.amsl_of_z0_m - z_m)  # fmt: skip
             if src or self._air_status != "ok":
                 mark_airspeed(row, self._air_status, src)
-            attach_uncertainty(row, unc, src)
+            if attach_uncertainty(row, unc, src):
+                self.counters.note_converging()
             return row
         # w_NED = R_z(psi_s) w_T and R Sigma R^T, the rotation folded into the filter's output rows
         wind, cov = self.filter.step_ned(du, dy)
@@ -378,7 +386,8 @@ class Estimator:
             self.align.run_time(t), wind, cov, self._parametric, np.array([x_m, y_m, z_m]), round(t * 1e6),
             None if self.amsl_of_z0_m is None else self.amsl_of_z0_m - z_m,
         )
-        attach_uncertainty(row, unc, 0)
+        if attach_uncertainty(row, unc, 0):
+            self.counters.note_converging()
         return row
 
     def _measure(self, t: float) -> EstimateRow | Measured:
@@ -442,7 +451,8 @@ class Estimator:
             if gate.settling(t):
                 return self._invalid(t, "settling: straight flight not yet held")
             self._seed_va = airspeed is not None
-            self._tri = (None if airspeed is None
+            # (the airspeed of an airspeed gain only: checked by the gate or AirspeedCheck)
+            self._tri = (None if airspeed is None or not meas.use_airspeed
                          else self._wind_triangle(airspeed, roll, pitch, yaw, vx, vy, vz))  # fmt: skip
             self._new_segment(t, yaw, np.array([x_m, y_m, z_m]))
         seg = self._segment
@@ -497,20 +507,11 @@ class Estimator:
         """This step's turbulence estimate and noise-driven covariances (onboard.error_cov), and
         whether its row is still converging (the row's filter's total horizontal 1-σ above
         the configured limit)."""
-        sw2 = self.turbulence.update(airspeed)
+        sw2 = self.turbulence.update(airspeed if self.meas.use_airspeed else None)
         va = self._cov.step(t, sw2) if self._va_step else None
         cna = self._cov_na
         na = cna.step(t, sw2) if cna is not None else None
-        limit = self.cfg.uncertainty.converged_sigma_h_mps
-        why = ""
-        if limit is not None:
-            tr = self._cov if cna is None or self._want == 0 else cna
-            if not tr.available:
-                pass
-            elif tr.sigma_h_mps > limit:
-                why = f"converging: σ_h {tr.sigma_h_mps:.1f} m/s"
-                self.counters.converging += 1
-        return StepUncertainty(va, na, self.turbulence.var_horiz_m2ps2, sw2, why)
+        return StepUncertainty(va, na, self.turbulence.var_horiz_m2ps2, sw2, self._limit)
 
     def _airspeed(
         self, t: float, airspeed: float | None, throttle: float, vx: float, vy: float
@@ -585,7 +586,8 @@ class Estimator:
                     sl = [j * bs + i for i in idx]
                     x[sl] = Rrel @ x[sl]
                 f.reset(x)
-        fresh = self._cov.fresh and self._tri is not None
+        fresh = self._zeta_fresh and self._tri is not None
+        self._zeta_fresh = False
         for f in filters:
             f.reset_rigid_body()
             f.set_track_heading(new.cos_psi, new.sin_psi)
@@ -593,14 +595,14 @@ class Estimator:
                 assert self._tri is not None
                 f.seed_states(self._zeta0, (new.R_ned_from_track.T @ self._tri).tolist())
         self._seed_pending = True
-        self._start_covariances(t, new, float(X[2]))
+        self._start_covariances(t, new, float(X[2]), fresh)
         self.meas.new_segment()
         self._segment = new
         self.gate.was_valid = True
         self.counters.segments += 1
 
 
-    def _start_covariances(self, t: float, seg: Segment, z_m: float) -> None:
+    def _start_covariances(self, t: float, seg: Segment, z_m: float, fresh_tri: bool) -> None:
         """The error covariance trackers at a new segment (onboard.error_cov): block 0's
         rigid-body prior is the measurement noise for the states _seed sets, the Dryden
         variance (plus (0.3 m/s)² for the trim's α) for v_r and w_r, and σ_u² + 1 m²/s² for
@@ -619,7 +621,7 @@ class Estimator:
             rb += [nz.airspeed_mps**2 if seeded_u else tb.var_horiz_m2ps2 + 1.0]
             rb += [tb.var_horiz_m2ps2 + 0.09, sw2 + 0.09] + [nz.rate_radps**2] * 3
             prior = None
-            if tr.fresh and self._tri is not None:  # (_new_segment seeded ζ from the triangle)
+            if tr.fresh and fresh_tri:  # (_new_segment seeded ζ from the triangle)
                 ang = ucfg.triangle_angle_sigma_rad * self.meas.v_trim
                 h = ang * ang + nz.airspeed_mps**2
                 prior = np.array([h, h, ang * ang])

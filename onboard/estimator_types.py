@@ -27,14 +27,14 @@ Measured = tuple[list[float], list[float], float, float, float, "StepUncertainty
 class StepUncertainty:
     """A step's noise-driven wind-error covariances (NED, 3×3, read-only; None: not available)
     of the filter (``va``) and of the no-airspeed fallback (``na``), the turbulence estimate
-    (σ_u² = σ_v², σ_w², m²/s²), and "converging: σ_h X m/s" when the row is not yet a promise
-    (onboard.error_cov; "" otherwise)."""
+    (σ_u² = σ_v², σ_w², m²/s²), and the convergence gate's limit on the row's total horizontal
+    1-σ (m/s; None: no gate)."""
 
     va: NDArray[np.float64] | None
     na: NDArray[np.float64] | None
     var_horiz_m2ps2: float
     var_vert_m2ps2: float
-    converging: str
+    limit_mps: float | None
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,11 @@ class Counters:
     bad_values: int = 0
     ekf_resets: int = 0
     converging: int = 0  # filter steps whose row is invalid as "converging" (issue #14 item 4)
+
+    def note_converging(self) -> None:
+        """A filter step's row invalid as "converging": counted, and under that reason."""
+        self.converging += 1
+        self.invalid_reasons["converging"] = self.invalid_reasons.get("converging", 0) + 1
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
@@ -123,21 +128,32 @@ def mark_airspeed(row: EstimateRow, status: str, src: int) -> None:
     row.__dict__.update(airspeed=status, gain=_GAIN_NAMES[src])
 
 
-def attach_uncertainty(row: EstimateRow, u: StepUncertainty, src: int) -> None:
+def attach_uncertainty(row: EstimateRow, u: StepUncertainty, src: int) -> bool:
     """Give a filter step's row its total covariance (the noise-driven part of the filter the
     row is from, ``src`` as FilterPair's: 0, 1, 2 = blend, plus the row's parametric one) and
-    the turbulence estimate; a converging row becomes invalid with the reason, its wind kept."""
+    the turbulence estimate. The convergence gate (issue #14 item 4): when that total's
+    horizontal 1-σ (the worst direction's: √ of the north-east block's largest eigenvalue) is
+    above the limit, or the row has no total, the row becomes invalid "converging: sigma_h X
+    m/s", its wind and covariances kept. True when it did (the caller counts it)."""
     noise = u.va if src == 0 else u.na if src == 1 else _larger(u.va, u.na)
     d = row.__dict__
-    if noise is not None:
-        tot = row.cov_ned + noise
-        tot.setflags(write=False)
-        d["cov_total_ned"] = tot
     d["turb_var_horiz_m2ps2"] = u.var_horiz_m2ps2
     d["turb_var_vert_m2ps2"] = u.var_vert_m2ps2
-    if u.converging:
-        d["valid"] = False
-        d["reason"] = u.converging
+    if noise is None:
+        return False  # (no error model for this gain: onboard.error_cov.UncertaintyConfig.max_states)
+    tot = row.cov_ned + noise
+    tot.setflags(write=False)
+    d["cov_total_ned"] = tot
+    limit = u.limit_mps
+    if limit is None:
+        return False
+    (a, b, _), (_, c, _) = tot[0].tolist(), tot[1].tolist()
+    sh2 = 0.5 * (a + c) + math.sqrt(0.25 * (a - c) * (a - c) + b * b)
+    if sh2 < limit * limit:
+        return False
+    d["valid"] = False
+    d["reason"] = f"converging: sigma_h {math.sqrt(sh2):.1f} m/s"
+    return True
 
 
 def _larger(a: NDArray[np.float64] | None, b: NDArray[np.float64] | None) -> NDArray[np.float64] | None:

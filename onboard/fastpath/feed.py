@@ -190,10 +190,12 @@ class Deferred:
             for row, src, st, u in zip(rows, srcs, self.status, self.unc, strict=True):
                 if src or st != "ok":
                     mark_airspeed(row, st, src)
-                attach_uncertainty(row, u, src)
+                if attach_uncertainty(row, u, src):
+                    self._est.counters.note_converging()
         else:
             for row, u in zip(rows, self.unc, strict=True):
-                attach_uncertainty(row, u, 0)
+                if attach_uncertainty(row, u, 0):
+                    self._est.counters.note_converging()
         self.done += rows
         self._clear()
 

@@ -19,7 +19,7 @@ the row has none.
 Numbers are written with ``repr`` precision (shortest text that round-trips the float64), so
 replay equality can be checked to 1e-9 and beyond. Invalid rows keep ``valid=0``, the reason,
 and ``nan`` in the fields they have no number for (chosen over empty fields: every column
-parses as a float); an invalid row that still carries the filter's numbers (a "converging: σ_h
+parses as a float); an invalid row that still carries the filter's numbers (a "converging: sigma_h
 …" row: the wind and covariances are what the filter says, not a promise) writes them. A
 reason with a comma, quote, CR or LF is quoted (``csv.writer``'s minimal quoting), so the
 columns after it parse with the csv module. The off-diagonal covariances are not in the CSV

@@ -24,7 +24,7 @@ with; ``null`` when the row has none, a ``null`` entry where a number is not fin
 readers), ``turb_var_horiz`` and ``turb_var_vert`` (m²/s²: the turbulence estimate, the
 wind's variance about its mean per horizontal axis and vertically; ``null`` when not
 estimated). A version-1 or version-2 line reads back with ``cov_total_ned`` and the
-turbulence None. An invalid "converging: σ_h …" row keeps the filter's wind and covariances
+turbulence None. An invalid "converging: sigma_h …" row keeps the filter's wind and covariances
 (what the filter says, not a promise).
 
 Non-finite numbers (invalid rows) are written as JSON ``null`` so that every line is strict

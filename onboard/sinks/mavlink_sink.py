@@ -32,7 +32,7 @@ For a nominal filter (``row.parametric`` False) without a total covariance the v
 non-finite total covariance gives 0 too.
 
 Invalid rows are **not sent** (counted in ``skipped_invalid``): a ground station then keeps
-showing the last valid wind rather than NaN. That includes the "converging: σ_h …" rows,
+showing the last valid wind rather than NaN. That includes the "converging: sigma_h …" rows,
 which carry a wind and a covariance but are not yet a promise.
 
 Default source ids: sysid 1, compid 191 (MAV_COMP_ID_ONBOARD_COMPUTER): QGroundControl shows

@@ -27,7 +27,7 @@ entity                                  content                                 
                                                                                    apart
 ======================================  =========================================  ===========
 
-The wind series are drawn for valid rows only (an invalid "converging: σ_h …" row is not
+The wind series are drawn for valid rows only (an invalid "converging: sigma_h …" row is not
 drawn: it is not a promise); the first invalid row after valid ones logs a ``Clear`` of each
 wind series drawn since the last one, so rerun breaks the lines there.
 

@@ -39,13 +39,13 @@ def _replay(tlog: Path, gain_name: str | None = None) -> tuple[list[EstimateRow]
 
 
 def test_start_converges_before_the_first_valid_row(box120_tlog: Path) -> None:
-    """The first filter steps are "converging: σ_h X m/s" rows (wind kept, total covariance
+    """The first filter steps are "converging: sigma_h X m/s" rows (wind kept, total covariance
     written), σ_h falling from the wind triangle's prior; the first valid row and every valid
     row after it has σ_h below the limit; the valid rows still cover much of the flight."""
     rows, est = _replay(box120_tlog)
     stepped = [r for r in rows if r.valid or r.reason.startswith("converging")]
     first = stepped[0]
-    assert first.reason.startswith("converging: σ_h ") and first.reason.endswith(" m/s")
+    assert first.reason.startswith("converging: sigma_h ") and first.reason.endswith(" m/s")
     assert 1.2 < _sigma_h(first) < 3.0  # the triangle's prior, σ_u ≈ 1.5 m/s
     assert np.all(np.isfinite(first.wind_ned_mps))  # the estimate is kept, not promised
     conv = []

@@ -172,6 +172,13 @@ def _assert_same(a: list[EstimateRow], b: list[EstimateRow]) -> None:
             np.testing.assert_allclose(x.cov_ned, y.cov_ned, rtol=1e-9, atol=1e-15)
             assert x.position_ned_m is not None and y.position_ned_m is not None
             assert x.position_ned_m.tobytes() == y.position_ned_m.tobytes()
+        # the total covariance and the turbulence estimate (issue #14), valid and converging rows
+        assert (x.cov_total_ned is None) == (y.cov_total_ned is None)
+        if x.cov_total_ned is not None:
+            assert x.valid or x.reason.startswith("converging")
+            np.testing.assert_allclose(x.cov_total_ned, y.cov_total_ned, rtol=1e-9, atol=1e-15)
+        assert x.turb_var_horiz_m2ps2 == y.turb_var_horiz_m2ps2
+        assert x.turb_var_vert_m2ps2 == y.turb_var_vert_m2ps2
 
 
 def _faulty(src: Path, dst: Path) -> Path:

@@ -52,7 +52,7 @@ def _converging(t: float = 0.25) -> EstimateRow:
     """An invalid row that keeps the filter's wind and covariances (issue #14 item 4)."""
     return EstimateRow(time_s=t, valid=False, wind_ned_mps=np.array([4.0, 1.0, -0.5]),
                        var_ned_m2ps2=np.diag(P_PARAM).copy(), cov_ned=P_PARAM,
-                       reason="converging: σ_h 3.2 m/s", parametric=True,
+                       reason="converging: sigma_h 3.2 m/s", parametric=True,
                        cov_total_ned=np.diag([6.0, 4.24, 1.0]), turb_var_horiz_m2ps2=2.25,
                        turb_var_vert_m2ps2=0.81)  # fmt: skip
 

@@ -156,7 +156,7 @@ def test_rows_within_a_flight_are_not_counted_as_independent():
 
 def _row(t, valid, wind=(0.0, 0.0, 0.0), cov_total=None, time_usec=None):
     if not valid:
-        return EstimateRow.invalid(t, "converging: σ_h 3.2 m/s", time_usec=time_usec)
+        return EstimateRow.invalid(t, "converging: sigma_h 3.2 m/s", time_usec=time_usec)
     return EstimateRow.from_cov(t, wind, np.diag([0.01, 0.02, 0.03]), True, cov_total_ned=cov_total,
                                 time_usec=time_usec)  # fmt: skip
 
