@@ -48,7 +48,10 @@ from sitl.faults import parse_faults
 from sitl.scenario import FlightConfig, FlightSummary, fly, message_ids
 
 REPO = Path(__file__).resolve().parents[2]
-NOMINAL_GAIN = REPO / "onboard" / "data" / "mtd_nominal.npz"
+# The nominal gain with the airspeed: its filter starts at the wind triangle and converges in
+# seconds (issue #14); the no-airspeed one starts from the 10 m/s prior and would not be valid
+# before these 20 s flights' faults at 8 s.
+NOMINAL_GAIN = REPO / "onboard" / "data" / "mtd_nominal_va.npz"
 DURATION_S = 20.0
 T_FAULT = 8.0
 D_FAULT = 3.0
