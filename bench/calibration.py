@@ -17,6 +17,14 @@ reliability curve, the bootstrap over flights). Flights run on the study's execu
 a flight whose tlog and truth exist (same seed, level, duration, wind and cutoff) is not flown
 again; replays are re-run unless --reuse-replays (and then only with the same --replay-args).
 
+With `--engine jsbsim --aircraft NAME` (issue #15) the same flights are flown by JSBSim
+(`python -m sitl fly --engine jsbsim --aircraft NAME --turbulence-model M`: the aircraft flies
+its own model, so θ is not drawn; the sitl seed draws the turbulence and the sensor noise) and
+replayed with the aircraft's gain: onboard/data/<name>_gpc_va.npz for a shipped aircraft unless
+--replay-args gives a --gain (the runtime takes its no-airspeed companion <name>_gpc.npz by
+name). The flight cache is keyed by the engine, aircraft and turbulence model too (the flight's
+directory name and its sidecar's config), and the default --out is out/calibration_jsbsim_<name>.
+
 Outputs in --out: calibration.md (the tables, ready for the README), calibration.json (every
 number, per flight too) and reliability.png. Exit status: 0 every goal met; 1 a goal failed or
 could not be evaluated (n/a: e.g. no total σ in the rows); 2 bad arguments; 3 a flight or a
@@ -26,6 +34,7 @@ replay failed (its one-line reason).
     .venv/bin/python bench/calibration.py --quick          # 8 flights of 60 s (a smoke run)
     .venv/bin/python bench/calibration.py --reuse-replays  # re-score the cached replays
     .venv/bin/python bench/calibration.py --replay-args "--config my.toml"
+    .venv/bin/python bench/calibration.py --engine jsbsim --aircraft Talon --seeds 5
 """
 
 from __future__ import annotations
@@ -69,6 +78,9 @@ SCENARIOS = ("passes", "box")
 WIND_SPEED_MPS = (2.0, 8.0)
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
 OWNED_REPLAY_OPTIONS = ("jsonl", "summary_json")  # the bench's own outputs
+ENGINES = ("windgpc", "jsbsim")  # sitl fly --engine
+SHIPPED_AIRCRAFT = ("Rascal110", "Talon")  # sitl fly --engine jsbsim --aircraft NAME
+TURBULENCE_MODELS = ("jsbsim", "sitl")  # sitl fly --turbulence-model (jsbsim engine)
 
 
 class CalibrationError(Exception):
@@ -90,16 +102,33 @@ class FlightSpec:
     duration_s: float
     wind_ned_mps: tuple[float, float, float]
     lowpass_hz: float  # the truth's low-pass cutoff = the replay gain's
+    engine: str = "windgpc"  # ENGINES
+    aircraft: str | None = None  # jsbsim: a shipped name or a JSBSim aircraft directory
+    turbulence_model: str | None = None  # jsbsim: TURBULENCE_MODELS
 
     @property
     def name(self) -> str:
-        return f"{self.scenario}-{self.level}-s{self.sitl_seed}-d{self.duration_s:g}"
+        """The flight's cache directory (the MTD's names are unchanged)."""
+        base = f"{self.scenario}-{self.level}-s{self.sitl_seed}-d{self.duration_s:g}"
+        if self.engine == "windgpc":
+            return base
+        return f"{self.engine}-{Path(str(self.aircraft)).name}-{self.turbulence_model}-{base}"
+
+    def engine_args(self) -> list[str]:
+        """sitl fly's flight-model arguments: θ drawn from Table 5 on the MTD; a JSBSim aircraft
+        flies its own model (sitl's --params nominal, its default)."""
+        if self.engine == "windgpc":
+            return ["--params", "sampled"]
+        return ["--engine", self.engine, "--aircraft", str(self.aircraft),
+                "--turbulence-model", str(self.turbulence_model)]  # fmt: skip
 
 
 def flight_specs(scenarios: Sequence[str], levels: Sequence[str], seeds: int, seed_base: int,
-                 duration_s: float, lowpass_hz: float) -> list[FlightSpec]:  # fmt: skip
+                 duration_s: float, lowpass_hz: float, engine: str = "windgpc", aircraft: str | None = None,
+                 turbulence_model: str | None = None) -> list[FlightSpec]:  # fmt: skip
     """Every flight, the wind of each drawn from default_rng([seed_base, scenario index, level
-    index, seed]) (indices into SCENARIOS and TURBULENCE_LEVELS: stable across runs)."""
+    index, seed]) (indices into SCENARIOS and TURBULENCE_LEVELS: stable across runs; the same
+    winds for every engine and aircraft)."""
     out = []
     for sc in scenarios:
         for lv in levels:
@@ -108,7 +137,8 @@ def flight_specs(scenarios: Sequence[str], levels: Sequence[str], seeds: int, se
                 speed = float(rng.uniform(*WIND_SPEED_MPS))
                 psi = math.radians(float(rng.uniform(0.0, 360.0)))
                 wind = (round(-speed * math.cos(psi), 6), round(-speed * math.sin(psi), 6), 0.0)
-                out.append(FlightSpec(sc, lv, s, seed_base + s, duration_s, wind, lowpass_hz))
+                out.append(FlightSpec(sc, lv, s, seed_base + s, duration_s, wind, lowpass_hz,
+                                      engine, aircraft, turbulence_model))  # fmt: skip
     return out
 
 
@@ -128,8 +158,11 @@ def _cached_flight(d: Path, spec: FlightSpec) -> bool:
         c = json.loads((d / "truth.json").read_text())["config"]
     except (OSError, ValueError, KeyError):
         return False
-    return (c.get("scenario") == spec.scenario and c.get("seed") == spec.sitl_seed
-            and c.get("turbulence") == spec.level and c.get("params") == "sampled"
+    jsb = spec.engine == "jsbsim"  # the MTD's sidecar has no engine fields (scenario.ENGINE_FIELDS)
+    same_engine = (c.get("engine", "windgpc") == spec.engine and c.get("aircraft") == spec.aircraft
+                   and (c.get("turbulence_model") == spec.turbulence_model if jsb else True))  # fmt: skip
+    return (same_engine and c.get("scenario") == spec.scenario and c.get("seed") == spec.sitl_seed
+            and c.get("turbulence") == spec.level and c.get("params") == ("nominal" if jsb else "sampled")
             and c.get("duration_s") == spec.duration_s and c.get("lowpass_cutoff_hz") == spec.lowpass_hz
             and np.allclose(c.get("wind_ned_mps", [math.nan] * 3), spec.wind_ned_mps,
                             atol=1e-9, rtol=0))  # fmt: skip
@@ -141,7 +174,7 @@ def fly(spec: FlightSpec, d: Path) -> float:
     t0 = time.perf_counter()
     d.mkdir(parents=True, exist_ok=True)
     n, e, w = spec.wind_ned_mps
-    r = _run([PY, "-m", "sitl", "fly", "--scenario", spec.scenario, "--params", "sampled",
+    r = _run([PY, "-m", "sitl", "fly", "--scenario", spec.scenario, *spec.engine_args(),
               "--seed", str(spec.sitl_seed), "--turbulence", spec.level, f"--wind={n!r},{e!r},{w!r}",
               "--duration", repr(spec.duration_s), "--lowpass-hz", repr(spec.lowpass_hz),
               "--tlog", str(d / "flight.part.tlog"), "--truth", str(d / "truth.part.csv"), "--json"],
@@ -261,13 +294,17 @@ def report_markdown(rep: dict[str, Any]) -> str:
     """calibration.md from calibration.json's dict."""
     m, summary, goals = rep["meta"], rep["summary"], rep["goals"]
     extra = "".join(" " + shlex.quote(x) for x in m["replay_args"])
+    jsb = m.get("engine", "windgpc") == "jsbsim"
+    title = f", JSBSim {Path(str(m['aircraft'])).name}" if jsb else ""
+    model = (f"flown by JSBSim's {m['aircraft']} (its own model, θ not drawn; {m['turbulence_model']} "
+             "turbulence)" if jsb else "θ drawn from Table 5")  # fmt: skip
     out = [
-        "# Calibration of the total error covariance (issue #14)",
+        f"# Calibration of the total error covariance (issue #14{title})",
         "",
         f"Created {m['created_utc']} on {m['machine']}, git {m['git']}; {m['flights']} sitl flights "
         f"({', '.join(m['scenarios'])} × {', '.join(m['levels'])} × {m['seeds']} "
         f"seed{'s' * (m['seeds'] != 1)}, {m['duration_s']:g} s each, "
-        f"θ drawn from Table 5, mean wind 2-8 m/s from a random direction), replayed with "
+        f"{model}, mean wind 2-8 m/s from a random direction), replayed with "
         f"`python -m onboard replay TLOG --jsonl F --summary-json S{extra}`"
         f"{'' if m['replay_args'] else ' (the default gain)'}; truth low-passed at "
         f"{m['lowpass_hz']:g} Hz (the gain's cutoff). This run: {m['flown']} flown, "
@@ -381,6 +418,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulated seconds per flight (default 180; --quick: 60)",
     )
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma separated, of passes, box")
+    p.add_argument("--engine", choices=ENGINES, default="windgpc",
+                   help="flight model: windgpc (the MTD, θ from Table 5; default) or jsbsim")  # fmt: skip
+    p.add_argument("--aircraft", default=None, metavar="NAME|DIR",
+                   help=f"with --engine jsbsim: {', '.join(SHIPPED_AIRCRAFT)} (default Rascal110) or a "
+                   "JSBSim aircraft directory (then give the gain in --replay-args)")  # fmt: skip
+    p.add_argument("--turbulence-model", choices=TURBULENCE_MODELS, default=None,
+                   help="with --engine jsbsim: JSBSim's Milspec Dryden (jsbsim, default) or sitl's "
+                   "frozen field")  # fmt: skip
     p.add_argument(
         "--levels",
         default=",".join(TURBULENCE_LEVELS),
@@ -395,9 +440,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--out",
-        default=str(REPO / "out" / "calibration"),
+        default=None,
         metavar="DIR",
-        help="output directory and flight cache (default out/calibration)",
+        help="output directory and flight cache (default out/calibration; with --engine jsbsim "
+        "out/calibration_jsbsim_<name>)",
     )
     p.add_argument(
         "--executor",
@@ -519,9 +565,37 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         raise UsageError(f"--workers must be >= 1, got {a.workers}")
     a.scenarios = _choices(a.scenarios, SCENARIOS, "scenarios")
     a.levels = _choices(a.levels, TURBULENCE_LEVELS, "levels")
+    _engine_args(a)
     a.replay_extra, gain = _check_replay_args(a.replay_args)
+    if a.engine == "jsbsim" and gain is None:
+        gain = _shipped_gain(a.aircraft)
+        a.replay_extra = [*a.replay_extra, "--gain", gain]
     a.lowpass_hz = _lowpass_hz(gain)
     return a
+
+
+def _engine_args(a: argparse.Namespace) -> None:
+    """--engine, --aircraft, --turbulence-model and the default --out, checked and filled in."""
+    if a.engine == "windgpc":
+        if a.aircraft is not None or a.turbulence_model is not None:
+            raise UsageError("--aircraft and --turbulence-model need --engine jsbsim")
+        a.out = a.out or str(REPO / "out" / "calibration")
+        return
+    a.aircraft = a.aircraft or SHIPPED_AIRCRAFT[0]
+    a.turbulence_model = a.turbulence_model or TURBULENCE_MODELS[0]
+    if a.aircraft not in SHIPPED_AIRCRAFT and not Path(a.aircraft).is_dir():
+        raise UsageError(f"--aircraft {a.aircraft!r}: not a shipped aircraft ({', '.join(SHIPPED_AIRCRAFT)}) "
+                         "nor a directory")  # fmt: skip
+    a.out = a.out or str(REPO / "out" / f"calibration_jsbsim_{Path(a.aircraft).name.lower()}")
+
+
+def _shipped_gain(aircraft: str) -> str:
+    """The gain shipped for a JSBSim aircraft: onboard/data/<name>_gpc_va.npz."""
+    g = REPO / "onboard" / "data" / f"{Path(aircraft).name.lower()}_gpc_va.npz"
+    if not g.is_file():
+        raise UsageError(f"no shipped gain for --aircraft {aircraft!r} ({g}): give one with "
+                         '--replay-args="--gain G.npz"')  # fmt: skip
+    return str(g)
 
 
 def _machine() -> str:
@@ -538,14 +612,16 @@ def run(a: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot create --out {out}: {exc.strerror or exc}") from None
-    specs = flight_specs(a.scenarios, a.levels, a.seeds, a.seed_base, a.duration, a.lowpass_hz)
+    specs = flight_specs(a.scenarios, a.levels, a.seeds, a.seed_base, a.duration, a.lowpass_hz,
+                         a.engine, a.aircraft, a.turbulence_model)  # fmt: skip
     runner = None
     if a.executor == "dask":
         try:
             runner = connect_scheduler(a.scheduler, a.workers)
         except SchedulerError as exc:
             raise UsageError(f"{exc}") from None
-    print(f"calibration: {len(specs)} flights of {a.duration:g} s ({', '.join(a.scenarios)} × "
+    model = "" if a.engine == "windgpc" else f"JSBSim {a.aircraft} ({a.turbulence_model} turbulence), "
+    print(f"calibration: {model}{len(specs)} flights of {a.duration:g} s ({', '.join(a.scenarios)} × "
           f"{', '.join(a.levels)} × {a.seeds}), truth low-pass {a.lowpass_hz:g} Hz, executor {a.executor}, "
           f"out {out}", flush=True)  # fmt: skip
     bar = None
@@ -576,6 +652,7 @@ def run(a: argparse.Namespace) -> int:
     meta = {
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "machine": _machine(),
         "git": _git(),
+        "engine": a.engine, "aircraft": a.aircraft, "turbulence_model": a.turbulence_model,
         "flights": len(results), "scenarios": a.scenarios, "levels": a.levels, "seeds": a.seeds,
         "seed_base": a.seed_base, "duration_s": a.duration, "lowpass_hz": a.lowpass_hz,
         "replay_args": a.replay_extra, "bootstrap": a.bootstrap, "bootstrap_seed": a.bootstrap_seed,
