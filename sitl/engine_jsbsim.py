@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import asdict, replace
 from typing import Any
@@ -53,18 +52,9 @@ from offline_synth.jsbsim.flown_trim import effectiveness
 from offline_synth.jsbsim.model import TURBULENCE_MILSPEC
 from sitl.autopilot import Autopilot, AutopilotGains, Nominal, Path
 from sitl.errors import ScenarioError
-from sitl.faults import FaultInjector
 from sitl.mavlink_out import MavlinkOut, Sink, UdpLink, VehicleOutputs
-from sitl.scenario import (
-    DEFAULT_EPOCH_UNIX_US,
-    ENGINE_FIELDS,
-    FlightConfig,
-    FlightSummary,
-    build_path,
-    message_ids,
-)
+from sitl.scenario import ENGINE_FIELDS, FlightConfig, FlightSummary, LoopRecord, build_path, flight_io
 from sitl.sensors import Sensors
-from sitl.tlog import TlogWriter
 from sitl.truth import TruthWriter
 from sitl.wind import WindConfig, WindModel
 
@@ -218,45 +208,11 @@ def fly_jsbsim(
     ap = Autopilot(path, cfg.altitude_m, trim.airspeed_mps, nom, jsbsim_gains(cfg.gains))
     ap.preset_integrators(trim.inputs, trim.pitch_rad)
     sensors = Sensors(cfg.sensor_noise, cfg.home, rng_sens)
-    epoch = cfg.epoch_unix_us
-    if epoch is None:
-        epoch = int(time.time() * 1e6) if cfg.realtime else DEFAULT_EPOCH_UNIX_US
-    tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
-    truth: TruthWriter | None = None
-    udp: UdpLink | None = None
-    try:
-        truth = TruthWriter(cfg.truth_path) if cfg.truth_path else None
-        udp = UdpLink(cfg.udp_target, cfg.udp_bind) if cfg.udp_target else None
-        sinks: list[Sink] = list(extra_sinks)
-        if tlog is not None:
-            sinks.append(tlog.write)
-        if udp is not None:
-            sinks.append(udp.send)
-        injector = None
-        if cfg.faults:
-            injector = FaultInjector(cfg.faults, np.random.default_rng([cfg.seed, 0xFA17]), message_ids())
-        out = MavlinkOut(cfg.home, None, epoch, sinks, faults=injector, airspeed_trim_mps=trim.airspeed_mps)
-        if on_ready is not None:
-            on_ready(udp.local_address if udp else None)
-        summary = _loop(cfg, ac, r0, ap, wind, gust if own else None, sensors, out, truth, udp, path, stop)
-        sidecar = None
-        if truth is not None:
-            sidecar = str(truth.write_sidecar(sidecar_meta_jsbsim(cfg, ac, trim, wind, seed_jsbsim)))
-        return FlightSummary(
-            **summary,
-            tlog_path=cfg.tlog_path,
-            truth_path=cfg.truth_path,
-            sidecar_path=sidecar,
-            udp_local=udp.local_address if udp else None,
-            faults=dict(injector.counts) if injector is not None else {},
-        )
-    finally:
-        if tlog is not None:
-            tlog.close()
-        if truth is not None:
-            truth.close()
-        if udp is not None:
-            udp.close()
+    with flight_io(cfg, actuators=None, airspeed_trim_mps=trim.airspeed_mps,
+                   extra_sinks=extra_sinks, on_ready=on_ready) as io:  # fmt: skip
+        summary = _loop(cfg, ac, r0, ap, wind, gust if own else None, sensors, io.out, io.truth, io.udp,
+                        path, stop)  # fmt: skip
+        return io.summary(summary, lambda: sidecar_meta_jsbsim(cfg, ac, trim, wind, seed_jsbsim))
 
 
 def _loop(  # type: ignore[no-untyped-def]
@@ -273,20 +229,11 @@ def _loop(  # type: ignore[no-untyped-def]
     path: Path,
     stop: threading.Event | None,
 ):
-    """scenario._loop's schedule (estimator, truth, UDP polling) on the JSBSim aircraft."""
-    from pymavlink.dialects.v20 import common as mav
-
-    dt = cfg.dt_s
-    steps = round(cfg.duration_s / dt)
-    est_every = max(round(1.0 / (cfg.estimator_rate_hz * dt)), 1)
-    truth_every = max(round(1.0 / (cfg.truth_rate_hz * dt)), 1)
-    poll_every = max(round(0.01 / dt), 1)
+    """scenario._loop's schedule and record (scenario.LoopRecord) on the JSBSim aircraft."""
     pwm_map = ac.info.pwm_map()
     u_cmd = list(r.inputs_cmd)
-    xt_straight: list[float] = []
-    aspd: list[float] = []
-    alt: list[float] = []
-    wall0 = time.perf_counter()
+    rec = LoopRecord(cfg)
+    dt, steps = rec.dt, rec.steps
     k = 0
     for k in range(steps + 1):
         if stop is not None and stop.is_set():
@@ -297,28 +244,12 @@ def _loop(  # type: ignore[no-untyped-def]
         vel = r.velocity_ned_mps
         if cfg.autopilot:
             u_cmd = ap.update(x, vel, r.airspeed_mps, r.specific_force_body_mps2[0], dt, r.rho_kg_m3)
-        if k % est_every == 0:
+        if k % rec.est_every == 0:
             est = sensors.measure(t_us, x, vel, r.specific_force_body_mps2, r.airspeed_mps, r.rho_kg_m3)
             out.tick(t_us, est, VehicleOutputs(tuple(u_cmd), pwm_map.pwm(u_cmd)))  # type: ignore[arg-type]
-        if udp is not None and k % poll_every == 0:
-            for data in udp.receive():
-                out.handle(data)
-        if cfg.autopilot:
-            kind = path.segment_kind(ap.index)
-            if kind == "straight":
-                xt_straight.append(ap.cross_track_m)
-        else:
-            kind = "open_loop"
-        if k % truth_every == 0:
-            aspd.append(r.airspeed_mps)
-            alt.append(-x[2])
-            if truth is not None:
-                ws = wind.sample(t)
-                truth.row(
-                    t, t_us, ws.total_ned_mps, ws.mean_ned_mps, ws.lowpass_ned_mps,
-                    x, r.inputs_actual, u_cmd, r.airspeed_mps,
-                    ap.segment, kind, ap.cross_track_m,
-                )  # fmt: skip
+        rec.poll(k, udp, out)
+        kind = rec.segment(ap, path)
+        rec.sample(k, t, t_us, x, r.inputs_actual, u_cmd, r.airspeed_mps, wind, truth, ap, kind)
         if k == steps:
             break
         ac.set_inputs(u_cmd)
@@ -337,30 +268,5 @@ def _loop(  # type: ignore[no-untyped-def]
             wind.step(t + dt, dt, r.airspeed_mps, psi)
         if not all(math.isfinite(v) for v in r.velocity_air_body_mps) or r.airspeed_mps <= 1.0:
             raise ScenarioError(f"the aircraft departed controlled flight at t = {t:.2f} s")
-        if cfg.realtime:
-            ahead = (t + dt) / cfg.speed - (time.perf_counter() - wall0)
-            if ahead > 0.002:
-                time.sleep(ahead)
-    wall = time.perf_counter() - wall0
-    names = {v: k_.replace("MAVLINK_MSG_ID_", "") for k_, v in vars(mav).items()
-             if k_.startswith("MAVLINK_MSG_ID_") and isinstance(v, int)}  # fmt: skip
-    xt = np.abs(np.array(xt_straight)) if xt_straight else np.zeros(1)
-    sim_t = k * dt
-    return {
-        "scenario": cfg.scenario,
-        "seed": cfg.seed,
-        "duration_s": sim_t,
-        "steps": k,
-        "wall_s": wall,
-        "speedup": sim_t / wall if wall > 0 else math.inf,
-        "draws": 1,
-        "theta": {},
-        "messages_sent": {names.get(m, str(m)): c for m, c in sorted(out.sent.items())},
-        "messages_received": dict(out.received),
-        "max_abs_cross_track_straight_m": float(np.max(xt)),
-        "rms_cross_track_straight_m": float(np.sqrt(np.mean(xt**2))),
-        "airspeed_mean_mps": float(np.mean(aspd)),
-        "airspeed_std_mps": float(np.std(aspd)),
-        "altitude_mean_m": float(np.mean(alt)),
-        "altitude_std_m": float(np.std(alt)),
-    }
+        rec.pace(t + dt)
+    return rec.result(k, out, 1, {})

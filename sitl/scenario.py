@@ -16,13 +16,15 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path as FsPath
+from typing import Any
 
 import numpy as np
 
-from offline_synth.airframe import COEFFICIENT_NAMES, Airframe, load_airframe
+from offline_synth.airframe import COEFFICIENT_NAMES, ActuatorMap, Airframe, load_airframe
 from offline_synth.errors import TrimError
 from offline_synth.trim import TrimResult, trim
 from sitl.autopilot import Arc, Autopilot, AutopilotGains, Line, Nominal, Path
@@ -270,6 +272,163 @@ def sidecar_meta(cfg: FlightConfig, af: Airframe, tp: TruthParameters, wind: Win
     }
 
 
+# ---------------------------------------------------------------- what both engines share
+# (scenario.fly here and engine_jsbsim.fly_jsbsim: the outputs, the loop's schedule and record)
+
+
+@dataclass(frozen=True)
+class FlightIO:
+    """A flight's open outputs (`flight_io`): the MAVLink streams, truth writer and UDP link."""
+
+    cfg: FlightConfig
+    out: MavlinkOut
+    truth: TruthWriter | None
+    udp: UdpLink | None
+    injector: FaultInjector | None
+
+    def summary(self, loop: dict[str, Any], sidecar_meta: Callable[[], dict[str, object]]) -> FlightSummary:
+        """The FlightSummary of the loop's record; writes the truth sidecar (`sidecar_meta()`)."""
+        sidecar = None
+        if self.truth is not None:
+            sidecar = str(self.truth.write_sidecar(sidecar_meta()))
+        return FlightSummary(
+            **loop,
+            tlog_path=self.cfg.tlog_path,
+            truth_path=self.cfg.truth_path,
+            sidecar_path=sidecar,
+            udp_local=self.udp.local_address if self.udp else None,
+            faults=dict(self.injector.counts) if self.injector is not None else {},
+        )
+
+
+@contextmanager
+def flight_io(
+    cfg: FlightConfig,
+    *,
+    actuators: ActuatorMap | None,
+    airspeed_trim_mps: float,
+    extra_sinks: tuple[Sink, ...] = (),
+    on_ready: Callable[[tuple[str, int] | None], None] | None = None,
+) -> Iterator[FlightIO]:
+    """Open the flight's tlog, truth writer, UDP link, fault injector and MavlinkOut (as `cfg`
+    asks), call `on_ready(local_udp_address)`, and close them all on the way out."""
+    epoch = cfg.epoch_unix_us
+    if epoch is None:
+        epoch = int(time.time() * 1e6) if cfg.realtime else DEFAULT_EPOCH_UNIX_US
+    tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
+    truth: TruthWriter | None = None
+    udp: UdpLink | None = None
+    try:
+        truth = TruthWriter(cfg.truth_path) if cfg.truth_path else None
+        udp = UdpLink(cfg.udp_target, cfg.udp_bind) if cfg.udp_target else None
+        sinks: list[Sink] = list(extra_sinks)
+        if tlog is not None:
+            sinks.append(tlog.write)
+        if udp is not None:
+            sinks.append(udp.send)
+        injector = None
+        if cfg.faults:
+            # Its own stream (the seed's other streams are unchanged by adding faults).
+            injector = FaultInjector(cfg.faults, np.random.default_rng([cfg.seed, 0xFA17]), message_ids())
+        out = MavlinkOut(
+            cfg.home, actuators, epoch, sinks, faults=injector, airspeed_trim_mps=airspeed_trim_mps
+        )
+        if on_ready is not None:
+            on_ready(udp.local_address if udp else None)
+        yield FlightIO(cfg, out, truth, udp, injector)
+    finally:
+        if tlog is not None:
+            tlog.close()
+        if truth is not None:
+            truth.close()
+        if udp is not None:
+            udp.close()
+
+
+class LoopRecord:
+    """The flight loop's schedule (steps, estimator / truth / UDP-poll periods, wall-clock
+    pacing) and what it records (cross-track on straights, airspeed and altitude at the truth
+    rate), for either engine. Make it just before the loop: it starts the wall clock."""
+
+    def __init__(self, cfg: FlightConfig) -> None:
+        self.cfg = cfg
+        dt = self.dt = cfg.dt_s
+        self.steps = round(cfg.duration_s / dt)
+        self.est_every = max(round(1.0 / (cfg.estimator_rate_hz * dt)), 1)
+        self.truth_every = max(round(1.0 / (cfg.truth_rate_hz * dt)), 1)
+        self.poll_every = max(round(0.01 / dt), 1)
+        self.xt_straight: list[float] = []
+        self.aspd: list[float] = []
+        self.alt: list[float] = []
+        self.wall0 = time.perf_counter()
+
+    def poll(self, k: int, udp: UdpLink | None, out: MavlinkOut) -> None:
+        """Hand what came in over UDP to `out` (every 10 ms)."""
+        if udp is not None and k % self.poll_every == 0:
+            for data in udp.receive():
+                out.handle(data)
+
+    def segment(self, ap: Autopilot, path: Path) -> str:
+        """The segment kind the truth row gets; records the cross-track on straights."""
+        if not self.cfg.autopilot:
+            return "open_loop"
+        kind = path.segment_kind(ap.index)
+        if kind == "straight":
+            self.xt_straight.append(ap.cross_track_m)
+        return kind
+
+    def sample(  # type: ignore[no-untyped-def]
+        self, k: int, t: float, t_us: int, x, u_act, u_cmd, airspeed_mps: float,
+        wind: WindModel, truth: TruthWriter | None, ap: Autopilot, kind: str,
+    ) -> None:  # fmt: skip
+        """At the truth rate: record airspeed and altitude, and write the truth row."""
+        if k % self.truth_every == 0:
+            self.aspd.append(airspeed_mps)
+            self.alt.append(-x[2])
+            if truth is not None:
+                ws = wind.sample(t)
+                truth.row(
+                    t, t_us, ws.total_ned_mps, ws.mean_ned_mps, ws.lowpass_ned_mps,
+                    x, u_act, u_cmd, airspeed_mps,
+                    ap.segment, kind, ap.cross_track_m,
+                )  # fmt: skip
+
+    def pace(self, t_next: float) -> None:
+        """With `realtime`: sleep until the wall clock reaches `t_next` (over `speed`)."""
+        if self.cfg.realtime:
+            ahead = t_next / self.cfg.speed - (time.perf_counter() - self.wall0)
+            if ahead > 0.002:
+                time.sleep(ahead)
+
+    def result(self, k: int, out: MavlinkOut, draws: int, theta: dict[str, float]) -> dict[str, Any]:
+        """FlightSummary's fields of the loop (all but the outputs), `k` steps flown."""
+        from pymavlink.dialects.v20 import common as mav
+
+        wall = time.perf_counter() - self.wall0
+        names = {v: k_.replace("MAVLINK_MSG_ID_", "") for k_, v in vars(mav).items()
+                 if k_.startswith("MAVLINK_MSG_ID_") and isinstance(v, int)}  # fmt: skip
+        xt = np.abs(np.array(self.xt_straight)) if self.xt_straight else np.zeros(1)
+        sim_t = k * self.dt
+        return {
+            "scenario": self.cfg.scenario,
+            "seed": self.cfg.seed,
+            "duration_s": sim_t,
+            "steps": k,
+            "wall_s": wall,
+            "speedup": sim_t / wall if wall > 0 else math.inf,
+            "draws": draws,
+            "theta": theta,
+            "messages_sent": {names.get(m, str(m)): c for m, c in sorted(out.sent.items())},
+            "messages_received": dict(out.received),
+            "max_abs_cross_track_straight_m": float(np.max(xt)),
+            "rms_cross_track_straight_m": float(np.sqrt(np.mean(xt**2))),
+            "airspeed_mean_mps": float(np.mean(self.aspd)),
+            "airspeed_std_mps": float(np.std(self.aspd)),
+            "altitude_mean_m": float(np.mean(self.alt)),
+            "altitude_std_m": float(np.std(self.alt)),
+        }
+
+
 # ---------------------------------------------------------------- the flight loop
 
 
@@ -310,49 +469,10 @@ def fly(
     ap = Autopilot(path, cfg.altitude_m, V_ref, nom, cfg.gains)
     ap.preset_integrators(tp.trim.u, tp.trim.x[4])
     sensors = Sensors(cfg.sensor_noise, cfg.home, rng_sens)
-
-    epoch = cfg.epoch_unix_us
-    if epoch is None:
-        epoch = int(time.time() * 1e6) if cfg.realtime else DEFAULT_EPOCH_UNIX_US
-    tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
-    truth: TruthWriter | None = None
-    udp: UdpLink | None = None
-    try:
-        truth = TruthWriter(cfg.truth_path) if cfg.truth_path else None
-        udp = UdpLink(cfg.udp_target, cfg.udp_bind) if cfg.udp_target else None
-        sinks: list[Sink] = list(extra_sinks)
-        if tlog is not None:
-            sinks.append(tlog.write)
-        if udp is not None:
-            sinks.append(udp.send)
-        injector = None
-        if cfg.faults:
-            # Its own stream (the seed's other streams are unchanged by adding faults).
-            injector = FaultInjector(cfg.faults, np.random.default_rng([cfg.seed, 0xFA17]),
-                                     message_ids())  # fmt: skip
-        out = MavlinkOut(cfg.home, af.actuators, epoch, sinks, faults=injector,
-                         airspeed_trim_mps=tp.trim.airspeed_mps)
-        if on_ready is not None:
-            on_ready(udp.local_address if udp else None)
-        summary = _loop(cfg, af, tp, veh, ap, wind, sensors, out, truth, udp, path, stop)
-        sidecar = None
-        if truth is not None:
-            sidecar = str(truth.write_sidecar(sidecar_meta(cfg, af, tp, wind)))
-        return FlightSummary(
-            **summary,
-            tlog_path=cfg.tlog_path,
-            truth_path=cfg.truth_path,
-            sidecar_path=sidecar,
-            udp_local=udp.local_address if udp else None,
-            faults=dict(injector.counts) if injector is not None else {},
-        )
-    finally:
-        if tlog is not None:
-            tlog.close()
-        if truth is not None:
-            truth.close()
-        if udp is not None:
-            udp.close()
+    with flight_io(cfg, actuators=af.actuators, airspeed_trim_mps=tp.trim.airspeed_mps,
+                   extra_sinks=extra_sinks, on_ready=on_ready) as io:  # fmt: skip
+        summary = _loop(cfg, af, tp, veh, ap, wind, sensors, io.out, io.truth, io.udp, path, stop)
+        return io.summary(summary, lambda: sidecar_meta(cfg, af, tp, wind))
 
 
 def _loop(  # type: ignore[no-untyped-def]
@@ -369,20 +489,11 @@ def _loop(  # type: ignore[no-untyped-def]
     path: Path,
     stop: threading.Event | None,
 ):
-    from pymavlink.dialects.v20 import common as mav
-
-    dt = cfg.dt_s
-    steps = round(cfg.duration_s / dt)
-    est_every = max(round(1.0 / (cfg.estimator_rate_hz * dt)), 1)
-    truth_every = max(round(1.0 / (cfg.truth_rate_hz * dt)), 1)
-    poll_every = max(round(0.01 / dt), 1)
     u_trim = [float(v) for v in tp.trim.u]
     u_cmd = list(u_trim)
     rho = veh.rho
-    xt_straight: list[float] = []
-    aspd: list[float] = []
-    alt: list[float] = []
-    wall0 = time.perf_counter()
+    rec = LoopRecord(cfg)
+    dt, steps = rec.dt, rec.steps
     est = None
     k = 0
     for k in range(steps + 1):
@@ -395,63 +506,22 @@ def _loop(  # type: ignore[no-untyped-def]
         if cfg.autopilot:
             f_body = veh.specific_force_body()
             u_cmd = ap.update(veh.x, vel, veh.airspeed_mps, f_body[0], dt, rho)
-        if k % est_every == 0:
+        if k % rec.est_every == 0:
             f_body = veh.specific_force_body()
             est = sensors.measure(t_us, veh.x, vel, f_body, veh.airspeed_mps, rho)
             pwm = tuple(float(v) for v in af.actuators.inputs_to_pwm(veh.limit(u_cmd)))
             out.tick(t_us, est, VehicleOutputs(tuple(u_cmd), pwm))  # type: ignore[arg-type]
-        if udp is not None and k % poll_every == 0:
-            for data in udp.receive():
-                out.handle(data)
-        if cfg.autopilot:
-            kind = path.segment_kind(ap.index)
-            if kind == "straight":
-                xt_straight.append(ap.cross_track_m)
-        else:
-            kind = "open_loop"
-        if k % truth_every == 0:
-            aspd.append(veh.airspeed_mps)
-            alt.append(-veh.x[2])
-            if truth is not None:
-                ws = wind.sample(t)
-                truth.row(
-                    t, t_us, ws.total_ned_mps, ws.mean_ned_mps, ws.lowpass_ned_mps,
-                    veh.x, veh.u_act, u_cmd, veh.airspeed_mps,
-                    ap.segment, kind, ap.cross_track_m,
-                )  # fmt: skip
+        rec.poll(k, udp, out)
+        kind = rec.segment(ap, path)
+        rec.sample(k, t, t_us, veh.x, veh.u_act, u_cmd, veh.airspeed_mps, wind, truth, ap, kind)
         if k == steps:
             break
         w1 = wind.step(t + dt, dt, veh.airspeed_mps, veh.x[5])
         veh.step(u_cmd, w0, w1, dt)
         if not all(math.isfinite(v) for v in veh.x) or veh.x[6] <= 1.0:
             raise ScenarioError(f"the aircraft departed controlled flight at t = {t:.2f} s")
-        if cfg.realtime:
-            ahead = (t + dt) / cfg.speed - (time.perf_counter() - wall0)
-            if ahead > 0.002:
-                time.sleep(ahead)
-    wall = time.perf_counter() - wall0
-    names = {v: k_.replace("MAVLINK_MSG_ID_", "") for k_, v in vars(mav).items()
-             if k_.startswith("MAVLINK_MSG_ID_") and isinstance(v, int)}  # fmt: skip
-    xt = np.abs(np.array(xt_straight)) if xt_straight else np.zeros(1)
-    sim_t = k * dt
-    return {
-        "scenario": cfg.scenario,
-        "seed": cfg.seed,
-        "duration_s": sim_t,
-        "steps": k,
-        "wall_s": wall,
-        "speedup": sim_t / wall if wall > 0 else math.inf,
-        "draws": tp.draws,
-        "theta": _declared(af, tp.theta),
-        "messages_sent": {names.get(m, str(m)): c for m, c in sorted(out.sent.items())},
-        "messages_received": dict(out.received),
-        "max_abs_cross_track_straight_m": float(np.max(xt)),
-        "rms_cross_track_straight_m": float(np.sqrt(np.mean(xt**2))),
-        "airspeed_mean_mps": float(np.mean(aspd)),
-        "airspeed_std_mps": float(np.std(aspd)),
-        "altitude_mean_m": float(np.mean(alt)),
-        "altitude_std_m": float(np.std(alt)),
-    }
+        rec.pace(t + dt)
+    return rec.result(k, out, tp.draws, _declared(af, tp.theta))
 
 
 def message_ids() -> dict[str, int]:
