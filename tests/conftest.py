@@ -28,3 +28,16 @@ def box120_tlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
     fly(FlightConfig(scenario="box", seed=2, duration_s=120.0, turbulence="light", params="sampled",
                      tlog_path=str(out), truth_path=str(out.with_suffix(".csv"))))  # fmt: skip
     return out
+
+
+@pytest.fixture(scope="session")
+def no_airspeed_tlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 60 s sitl tlog without any VFR_HUD (the sitl fault no-airspeed@0; passes, seed 5,
+    light turbulence), flown once per test session."""
+    from sitl.faults import parse_faults
+    from sitl.scenario import FlightConfig, fly
+
+    p = tmp_path_factory.mktemp("nopitot") / "f.tlog"
+    fly(FlightConfig(scenario="passes", seed=5, duration_s=60.0, turbulence="light", tlog_path=str(p),
+                     faults=parse_faults(["no-airspeed@0"])))  # fmt: skip
+    return p

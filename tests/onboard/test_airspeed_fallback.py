@@ -45,26 +45,14 @@ def _replay(log: Path, est: Estimator, cols: bool = True) -> tuple[list[Estimate
     return sink.rows, summary
 
 
-@pytest.fixture(scope="module")
-def no_vfr_hud_tlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 60 s sitl flight without any VFR_HUD (the sitl fault no-airspeed@0)."""
-    from sitl.faults import parse_faults
-    from sitl.scenario import FlightConfig, fly
-
-    p = tmp_path_factory.mktemp("nopitot") / "f.tlog"
-    fly(FlightConfig(scenario="passes", seed=5, duration_s=60.0, turbulence="light", tlog_path=str(p),
-                     faults=parse_faults(["no-airspeed@0"])))  # fmt: skip
-    return p
-
-
-def test_no_vfr_hud_uses_the_fallback_gain_from_the_start(no_vfr_hud_tlog: Path) -> None:
+def test_no_vfr_hud_uses_the_fallback_gain_from_the_start(no_airspeed_tlog: Path) -> None:
     """Attack: every row "no data yet: airspeed". Now: the rows of the default gain with its
     fallback equal those of --gain mtd_gpc.npz on the same log (<= 1e-12; the reasons equal
     too), valid rows > 0, each marked airspeed "none", gain "no-airspeed"; both replay paths."""
     va, na = _gain("mtd_gpc_va.npz"), _gain("mtd_gpc.npz")
-    ref, _ = _replay(no_vfr_hud_tlog, Estimator(na))
+    ref, _ = _replay(no_airspeed_tlog, Estimator(na))
     for cols in (True, False):
-        rows, summary = _replay(no_vfr_hud_tlog, Estimator(va, fallback=na), cols)
+        rows, summary = _replay(no_airspeed_tlog, Estimator(va, fallback=na), cols)
         assert len(rows) == len(ref)
         assert sum(r.valid for r in rows) == sum(r.valid for r in ref) > 1000
         for a, b in zip(rows, ref, strict=True):
@@ -80,9 +68,9 @@ def test_no_vfr_hud_uses_the_fallback_gain_from_the_start(no_vfr_hud_tlog: Path)
         assert air["time_on_fallback_gain_s"] == pytest.approx(0.02 * steps)
 
 
-def test_no_vfr_hud_without_fallback_says_why(no_vfr_hud_tlog: Path) -> None:
+def test_no_vfr_hud_without_fallback_says_why(no_airspeed_tlog: Path) -> None:
     """No fallback gain: the old behaviour, every row invalid, now with the reason naming it."""
-    rows, _ = _replay(no_vfr_hud_tlog, Estimator(_gain("mtd_gpc_va.npz")))
+    rows, _ = _replay(no_airspeed_tlog, Estimator(_gain("mtd_gpc_va.npz")))
     assert not any(r.valid for r in rows)
     assert sum(r.reason == "no data yet: airspeed (VFR_HUD); no fallback gain" for r in rows) > 2000
 

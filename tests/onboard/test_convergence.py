@@ -121,18 +121,6 @@ def test_a_restart_after_a_reboot_converges_again(reboot_tlog: Path) -> None:
     assert _sigma_h(after[0]) > LIMIT  # back at the prior: the filter restarted
 
 
-@pytest.fixture(scope="module")
-def no_airspeed_tlog(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """60 s of `passes`, light turbulence, no VFR_HUD at all (the sitl fault no-airspeed@0)."""
-    from sitl.faults import parse_faults
-    from sitl.scenario import FlightConfig, fly
-
-    p = tmp_path_factory.mktemp("noair") / "f.tlog"
-    fly(FlightConfig(scenario="passes", seed=4, duration_s=60.0, turbulence="light", tlog_path=str(p),
-                     faults=parse_faults(["no-airspeed@0"])))  # fmt: skip
-    return p
-
-
 def test_without_an_airspeed_the_start_is_the_10_mps_prior(no_airspeed_tlog: Path) -> None:
     """No airspeed, no wind triangle: the no-airspeed gain's first row's σ_h is about the
     10 m/s prior (times the transient inflation, less one step of decay), and it still
