@@ -110,6 +110,13 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                         "(default 1.0; rows above it are 'converging: ...')")
     p.add_argument("--no-convergence-gate", action="store_false", dest="convergence_gate", default=None,
                    help="rows are valid as soon as the filter runs (their total covariance still written)")
+    p.add_argument("--no-consistency-check", action="store_false", dest="consistency_check", default=None,
+                   help="no model-consistency check from the filter's innovations (no NIS, no verdict; "
+                        "default: on, and the rows of a gain that does not fit are invalid "
+                        "'model mismatch: ...')")
+    p.add_argument("--consistency-report-only", action="store_false", dest="consistency_invalidate",
+                   default=None,
+                   help="report a model mismatch (JSON lines, summary) but keep its rows valid")
     p.add_argument("--fsync", action="store_true", default=None,
                    help="fsync file outputs after every row (slower; survives power loss)")
     p.add_argument("--config", metavar="FILE",
@@ -203,6 +210,8 @@ def _config_from_args(args: argparse.Namespace) -> OnboardConfig:
         "output.fsync": args.fsync,
         "estimator.converged_sigma_h_mps": args.max_sigma_h,
         "estimator.convergence_gate": args.convergence_gate,
+        "estimator.consistency_check": args.consistency_check,
+        "estimator.consistency_invalidate": args.consistency_invalidate,
     }
     if args.command == "run":
         over.update({
@@ -425,7 +434,9 @@ def _estimator(
     ecfg = estimator_config(cfg.estimator)
     if expected_rate_hz:
         ecfg = replace(ecfg, expected_rate_hz={k: v for k, v in expected_rate_hz.items() if v > 0})
-    return Estimator(gain, ecfg, fallback=fallback)
+    est = Estimator(gain, ecfg, fallback=fallback)
+    est.gain_label = Path(cfg.gain).name if cfg.gain else shipped_gain_path().name
+    return est
 
 
 def _write_summary_json(path: str | None, summary: dict[str, Any], exit_status: int = 0) -> None:

@@ -82,6 +82,13 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
                                           # below this ("converging: ..." rows otherwise; issue #14)
     convergence_gate = true               # false: no such gate (rows valid as soon as the filter runs)
     prior_wind_sigma_mps = 10.0           # 1-sigma of the unknown wind at the start (per axis)
+    consistency_check = true              # false: no model-consistency verdict (issue #18)
+    consistency_window_s = 20.0           # the windowed NIS's window of straight-flight time
+    consistency_invalidate = true         # false: a mismatch is reported, its rows stay valid
+    nis_bound_attitude = 6.0              # windowed mean NIS above which a group is a mismatch
+    nis_bound_rates = 42.0                # (onboard/consistency.py; 0: the group is not judged)
+    nis_bound_airspeed = 5.0
+    nis_bound_position = 0.0              # 0: reported, not judged (the default: README)
 """
 
 from __future__ import annotations
@@ -193,6 +200,13 @@ class EstimatorSettings:
     converged_sigma_h_mps: float | None = None
     convergence_gate: bool | None = None
     prior_wind_sigma_mps: float | None = None
+    consistency_check: bool | None = None
+    consistency_window_s: float | None = None
+    consistency_invalidate: bool | None = None
+    nis_bound_attitude: float | None = None
+    nis_bound_rates: float | None = None
+    nis_bound_airspeed: float | None = None
+    nis_bound_position: float | None = None
 
 
 @dataclass(frozen=True)
@@ -242,6 +256,11 @@ ESTIMATOR_RANGES: dict[str, tuple[float, float, str]] = {
     "airspeed_blend_s": (0.0, 60.0, " s"),
     "converged_sigma_h_mps": (0.0, 100.0, " m/s"),
     "prior_wind_sigma_mps": (0.0, 100.0, " m/s"),
+    "consistency_window_s": (5.0, 600.0, " s"),
+    "nis_bound_attitude": (-1e-9, 1e9, ""),
+    "nis_bound_rates": (-1e-9, 1e9, ""),
+    "nis_bound_airspeed": (-1e-9, 1e9, ""),
+    "nis_bound_position": (-1e-9, 1e9, ""),
 }
 #: The longest ``duration_s`` (s): a year.
 MAX_DURATION_S = 31_536_000.0
@@ -467,6 +486,11 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
     }
     health_keys = ("min_rate_fraction", "max_link_fault_fraction", "rate_window_s")
     unc_keys = ("converged_sigma_h_mps", "convergence_gate", "prior_wind_sigma_mps")
+    con_keys = {"consistency_check": "enabled", "consistency_window_s": "window_s",
+                "consistency_invalidate": "invalidate", "nis_bound_attitude": "bound_attitude",
+                "nis_bound_rates": "bound_rates", "nis_bound_airspeed": "bound_airspeed",
+                "nis_bound_position": "bound_position"}  # fmt: skip
+    con_kw: dict[str, Any] = {}
     unc_kw: dict[str, Any] = {}
     env_kw: dict[str, float] = {}
     health_kw: dict[str, float] = {}
@@ -482,6 +506,9 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
             health_kw[f.name] = float(v)
         elif f.name in unc_keys:
             unc_kw[f.name] = v
+        elif f.name in con_keys:
+            name = con_keys[f.name]
+            con_kw[name] = v if isinstance(v, bool) else (float(v) if v > 0 or name == "window_s" else None)
         else:
             est_kw[f.name] = v if isinstance(v, bool) else float(v)
     from onboard.error_cov import UncertaintyConfig
@@ -494,8 +521,10 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
         unc = dataclasses.replace(unc, prior_wind_sigma_mps=float(unc_kw["prior_wind_sigma_mps"]))
     if not gate_on:
         unc = dataclasses.replace(unc, converged_sigma_h_mps=None)
+    from onboard.consistency import ConsistencyConfig
+
     return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), health=HealthConfig(**health_kw),
-                           uncertainty=unc, **est_kw)  # fmt: skip
+                           uncertainty=unc, consistency=ConsistencyConfig(**con_kw), **est_kw)  # fmt: skip
 
 
 def as_dict(cfg: OnboardConfig) -> dict[str, Any]:

@@ -132,6 +132,11 @@ class ErrorCovariance:
         self.sigma_h_mps = math.inf
 
     @property
+    def model(self) -> ErrorModel | None:
+        """The error model of the current segment (None before the first, or not available)."""
+        return self._model if self.available else None
+
+    @property
     def fresh(self) -> bool:
         """No segment since the start or a reset: the next one starts from the prior."""
         return self._p_s is None

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from onboard.gain_file import N_WIND, GainFile, block_rigid_body_indices
+from onboard.gain_file import N_WIND, GainFile, block_rigid_body_indices, measured_state_indices
 
 FT_PER_M = 1.0 / 0.3048
 KT_TO_MPS = 0.514444
@@ -209,6 +209,7 @@ class ErrorModel:
     idx_rb: NDArray[np.intp]  # rigid-body states of every block (reset at a segment start)
     idx_rb0: NDArray[np.intp]  # block 0's rigid-body states, in block order
     hph: tuple[Array, Array, Array]  # H P_g Hᵀ, H P_n Hᵀ, H P_m Hᵀ (3×3 each)
+    innovation: InnovationModel | None = None  # the innovations' covariances (issue #18)
 
     @property
     def n_z(self) -> int:
@@ -322,13 +323,62 @@ def build_error_model(
     idx_zeta = np.array([j * bs + i for j in range(n_p) for i in wi], dtype=np.intp)
     idx_rb = block_rigid_body_indices(meta, n_p)
     hph = (h @ p_g @ h.T, h @ p_n @ h.T, h @ p_m @ h.T)
+    innov = innovation_model(gain, f, gy, noise.variances(gain.n_y), (p_g, p_n, p_m))
     f32 = np.float32
     return ErrorModel(
         n=n, period_s=t, F=f, P_g=p_g.astype(f32), P_n=p_n.astype(f32), P_m=p_m.astype(f32), h=h,
         powers=tuple(powers), a_tau=a_tau,
         b_g=b_g, b_m=b_m, c_s=c_s, omega_c=wc, idx_zeta=idx_zeta, idx_rb=idx_rb,
-        idx_rb0=idx_rb[: bs - len(wi)], hph=hph,
+        idx_rb0=idx_rb[: bs - len(wi)], hph=hph, innovation=innov,
     )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class InnovationModel:
+    """The innovations of the filter that runs, ν_k = Δy_k − C X̂_k (the measurement less the
+    filter's prediction of it from its state before the step; C picks block 0's measured states,
+    V_a its u_r: offline_synth.augment.measurement_matrix), in the error coordinates of the module
+    docstring: ν_k = −C E_k + v_k. With P the stationary covariance of z = [E; τ] (linear in
+    the intensities: σ_w² P_g + P_n + q_m P_m)::
+
+        S = Cov(ν_k) = C P_EE Cᵀ + R                                  (E_k is independent of v_k)
+        Λ = Cov(ν_{k+1}, ν_k) = C (F P)_EE Cᵀ − C Γ_y R               (v_k enters E_{k+1} by Γ_y)
+
+    each stored as its three parts (g: per unit σ_w², n: sensor noise with R, m: per unit q_m)."""
+
+    sel: NDArray[np.intp]  # the state of X̂ each measurement predicts (block 0)
+    S: tuple[Array, Array, Array]  # S_g, S_n (R included), S_m: n_y × n_y each
+    lag1: tuple[Array, Array, Array]  # Λ_g, Λ_n (−C Γ_y R included), Λ_m
+
+    def covariance(self, sigma_w2: float, q_m: float) -> Array:
+        """S at these intensities."""
+        g, n, m = self.S
+        return sigma_w2 * g + n + q_m * m
+
+    def lag1_covariance(self, sigma_w2: float, q_m: float) -> Array:
+        """Λ at these intensities."""
+        g, n, m = self.lag1
+        return sigma_w2 * g + n + q_m * m
+
+
+def innovation_model(
+    gain: GainFile, f: Array, gamma_y: Array, r_diag: Array, ps: tuple[Array, Array, Array]
+) -> InnovationModel | None:
+    """The InnovationModel of ``gain`` from its joint error system (F, Γ_y, R and the three
+    stationary parts of P); None when a measurement is not one of the model's states."""
+    sel = measured_state_indices(gain)
+    if sel is None:
+        return None
+    r = np.diag(r_diag)
+    s_parts = []
+    l_parts = []
+    for i, p in enumerate(ps):
+        pe = p[np.ix_(sel, sel)]
+        fp = f[sel, :] @ p[:, sel]
+        s_parts.append(pe + (r if i == 1 else 0.0))
+        l_parts.append(fp - (gamma_y[sel, :] @ r if i == 1 else 0.0))
+    sym = [0.5 * (s + s.T) for s in s_parts]
+    return InnovationModel(sel=sel, S=(sym[0], sym[1], sym[2]), lag1=(l_parts[0], l_parts[1], l_parts[2]))
 
 
 def lowpass_cutoff_hz(gain: GainFile, default_hz: float = 0.05) -> float:

@@ -42,6 +42,7 @@ from typing import TypeVar
 import numpy as np
 
 from onboard.alignment import StreamAlignment
+from onboard.consistency import ConsistencyMonitor
 from onboard.error_cov import ErrorCovariance
 from onboard.estimator_types import (
     Counters,
@@ -49,6 +50,7 @@ from onboard.estimator_types import (
     FilterStepInput,
     Measured,
     StepUncertainty,
+    attach_consistency,
     attach_uncertainty,
     mark_airspeed,
 )
@@ -97,6 +99,7 @@ class Estimator:
         the no-airspeed companion of an airspeed gain (fallback_problem: ValueError if it is
         not one), run beside it (see _airspeed)."""
         self.gain = gain
+        self.gain_label = f"{gain.meta.airframe_name} gain"  # the summary's name for it (the CLI: its file)
         self._observer = observer
         self.cfg = cfg = cfg or EstimatorConfig()
         self.filter = WindFilter(gain)
@@ -145,6 +148,9 @@ class Estimator:
         self.turbulence = TurbulenceEstimator(ucfg.turbulence, self.period_s, meas.v_trim, 76.0,
                                               ucfg.noise.airspeed_mps)  # fmt: skip
         self._limit = ucfg.converged_sigma_h_mps
+        ccfg = cfg.consistency  # the innovations' check (issue #18): the gain's own filter
+        self.consistency = ConsistencyMonitor(None, gain.n_y, gain.meta.rate_hz, ccfg,
+                                              ucfg.mean_wind_walk_m2ps3)  # fmt: skip
         self._zeta_fresh = True  # the filters' wind states are zero (start, or a restart)
         self._seed_pending = False
         self._seed_va = True  # the segment's first sample has a good airspeed
@@ -270,6 +276,8 @@ class Estimator:
         pair = self._pair
         if pair is not None:
             out["airspeed"] = {**pair.summary(self.period_s), "status_steps": dict(self.airspeed_steps)}
+        m = self.gain.meta
+        out["consistency"] = self.consistency.summary(self.gain_label, m.airframe_name)
         return out
 
     # ------------------------------------------------------------------ reboots
@@ -284,6 +292,7 @@ class Estimator:
         if outage is None or outage > self.cfg.carry_wind_max_s:
             self.filter.reset()
             self._cov.reset()
+            self.consistency.restart()
             self._zeta_fresh = True
             if self._pair is not None:
                 self._pair.na.reset()
@@ -377,6 +386,7 @@ class Estimator:
                 mark_airspeed(row, self._air_status, src)
             if attach_uncertainty(row, unc, src):
                 self.counters.note_converging()
+            self._check(row, t, self.filter.innovation if self._va_step else None, unc)
             return row
         # w_NED = R_z(psi_s) w_T and R Sigma R^T, the rotation folded into the filter's output rows
         wind, cov = self.filter.step_ned(du, dy)
@@ -388,7 +398,14 @@ class Estimator:
         )
         if attach_uncertainty(row, unc, 0):
             self.counters.note_converging()
+        self._check(row, t, self.filter.innovation, unc)
         return row
+
+    def _check(self, row: EstimateRow, t: float, nu: np.ndarray | None, unc: StepUncertainty) -> None:
+        """The consistency monitor's step (onboard.consistency) and the row's verdict."""
+        c = self.consistency
+        if c.available:
+            attach_consistency(row, c.update(t, nu, unc.var_vert_m2ps2), c.cfg.invalidate, self.counters)
 
     def _measure(self, t: float) -> EstimateRow | Measured:
         """A step up to the filter: its invalid row (ValidityGate's reasons and the samples'
@@ -596,6 +613,8 @@ class Estimator:
                 f.seed_states(self._zeta0, (new.R_ned_from_track.T @ self._tri).tolist())
         self._seed_pending = True
         self._start_covariances(t, new, float(X[2]), fresh)
+        model = self._cov.model
+        self.consistency.start_segment(t, None if model is None else model.innovation)
         self.meas.new_segment()
         self._segment = new
         self.gate.was_valid = True

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from onboard.consistency import ConsistencyConfig, ConsistencyState
 from onboard.error_cov import UncertaintyConfig
 from onboard.frames import EnvelopeConfig
 from onboard.rows import EstimateRow
@@ -77,6 +78,8 @@ class EstimatorConfig:
     expected_rate_hz: dict[str, float] = field(default_factory=dict)
     # The total error covariance, the turbulence estimate and the convergence gate (issue #14)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    # The model-consistency check from the innovations (issue #18)
+    consistency: ConsistencyConfig = field(default_factory=ConsistencyConfig)
 
 
 @dataclass(frozen=True)
@@ -107,11 +110,21 @@ class Counters:
     bad_values: int = 0
     ekf_resets: int = 0
     converging: int = 0  # filter steps whose row is invalid as "converging" (issue #14 item 4)
+    mismatch_rows: int = 0  # filter steps whose row is invalid as "model mismatch" (issue #18)
 
     def note_converging(self) -> None:
         """A filter step's row invalid as "converging": counted, and under that reason."""
         self.converging += 1
         self.invalid_reasons["converging"] = self.invalid_reasons.get("converging", 0) + 1
+    def note_mismatch(self, was_converging: bool) -> None:
+        """A filter step's row invalid as "model mismatch" (counted under that reason only)."""
+        self.mismatch_rows += 1
+        r = self.invalid_reasons
+        if was_converging:
+            self.converging -= 1
+            r["converging"] -= 1
+        r["model mismatch"] = r.get("model mismatch", 0) + 1
+
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
@@ -154,6 +167,20 @@ def attach_uncertainty(row: EstimateRow, u: StepUncertainty, src: int) -> bool:
     d["valid"] = False
     d["reason"] = f"converging: sigma_h {math.sqrt(sh2):.1f} m/s"
     return True
+
+
+def attach_consistency(row: EstimateRow, c: ConsistencyState, invalidate: bool, counters: Counters) -> None:
+    """Give a filter step's row the consistency monitor's state (onboard.consistency); in a
+    mismatch (and ``invalidate``) the row becomes invalid with the mismatch's reason, its wind
+    and covariances kept (no WIND_COV is sent for it), counted (Counters.note_mismatch; out of
+    "converging" if it was that)."""
+    d = row.__dict__
+    d["consistency"] = c
+    if c.status != "mismatch" or not invalidate:
+        return
+    counters.note_mismatch(not d["valid"] and d["reason"].startswith("converging"))
+    d["valid"] = False
+    d["reason"] = c.reason
 
 
 def _larger(a: NDArray[np.float64] | None, b: NDArray[np.float64] | None) -> NDArray[np.float64] | None:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from onboard.gain_file import N_WIND, GainFile, block_rigid_body_indices
+from onboard.gain_file import N_WIND, GainFile, block_rigid_body_indices, measured_state_indices
 
 #: steps per block of step_many's lifted recursion (a power of two: Φ^L by squaring)
 _LIFT = 16
@@ -85,6 +85,15 @@ class WindFilter:
         scale = np.repeat(np.concatenate([[1.0], np.sqrt(gain.norms[1:])]), N_WIND)
         self._zs = np.ascontiguousarray(self._zmap * scale[:, None])  # x -> [Z_0; √⟨φ_j²⟩ Z_j]
         self._R = np.eye(3)
+        # The innovation of each step, ν = Δy − C x (x before the step; C picks block 0's
+        # measured states: onboard.consistency), and step_many's outputs [Z; C x]
+        self._sel = measured_state_indices(gain)
+        self.innovation: NDArray[np.float64] | None = None  # the last step's (step, step_ned)
+        self.innovations: NDArray[np.float64] | None = None  # step_many's (k, n_y)
+        if self._sel is not None:
+            self._zs_ext = np.ascontiguousarray(np.vstack([self._zs, np.eye(n)[self._sel]]))
+        else:
+            self._zs_ext = self._zs
         self.set_track_heading(1.0, 0.0)
 
     # -- state -----------------------------------------------------------------------------
@@ -136,6 +145,8 @@ class WindFilter:
         # NaN/inf anywhere in du or dy (sum of the entries as Python floats: not finite then)
         if not math.isfinite(sum(self._uy.tolist())):
             raise ValueError("filter input has non-finite entries (du or dy)")
+        if self._sel is not None:
+            self.innovation = self._dy - self._x[self._sel]
         np.matmul(self._m, self._xv, out=self._x_next)  # Φ x + Γ_u Δu + Γ_y Δy, Eq. (42)
         self._use(1 - self._cur)  # x⁺ is the state now
         self.n_steps += 1
@@ -176,6 +187,8 @@ class WindFilter:
         if not math.isfinite(sum(uy)) and not all(map(math.isfinite, uy)):
             raise ValueError("filter input has non-finite entries (du or dy)")
         self._uy[:] = uy
+        if self._sel is not None:
+            self.innovation = self._dy - self._x[self._sel]
         o = self._m_out @ self._xv
         n = self._x.shape[0]
         self._x_next[:] = o[:n]
@@ -203,14 +216,18 @@ class WindFilter:
         outputs are taken in the track frame and rotated to NED (R z_j) at the end, so the
         lifted matrices do not depend on the heading.
         Returns the means (k, 3) and covariances (k, 3, 3) in NED, as step_ned does step by
-        step (equal to rounding: tests/onboard/test_replay_columns.py)."""
+        step (equal to rounding: tests/onboard/test_replay_columns.py). The outputs also carry
+        C x after each step, so the innovations ν_i = Δy_i − C x_i of the k steps are
+        ``self.innovations`` (k, n_y) (C x_0 from the state before the first)."""
         n = self._x.shape[0]
         k = uy.shape[0]
         lift = _LIFT
         nb = k // lift
-        r = self._z_out.shape[0]
-        z = np.empty((k, r))  # [Z_0; √⟨φ_j²⟩ Z_j] of each step, track frame (rotated below)
+        r_w = self._z_out.shape[0]
+        r = self._zs_ext.shape[0]
+        z = np.empty((k, r))  # [Z_0; √⟨φ_j²⟩ Z_j; C x] of each step, track frame (rotated below)
         x = self._x.copy()
+        x_first = x
         if nb:
             p_l, c_l, o_p, o_t = self._lifted()
             u = uy[: nb * lift].reshape(nb, -1)
@@ -229,7 +246,13 @@ class WindFilter:
             for i in range(rest.shape[0]):
                 x = np.matmul(phi, x, out=xs[i])
                 x += forcing[i]
-            z[nb * lift :] = xs @ self._zs.T
+            z[nb * lift :] = xs @ self._zs_ext.T
+        if self._sel is not None:
+            pred = np.empty((k, r - r_w))
+            pred[0] = x_first[self._sel]
+            pred[1:] = z[:-1, r_w:]
+            self.innovations = uy[:, self._n_u :] - pred
+        z = z[:, :r_w]
         self._x_next[:] = x
         self._use(1 - self._cur)
         self.n_steps += k
@@ -249,7 +272,7 @@ class WindFilter:
             return self._lift_cache
         n = self._x.shape[0]
         phi, g = self._m[:, :n], self._m[:, n:]
-        lift, q, o = _LIFT, g.shape[1], self._zs
+        lift, q, o = _LIFT, g.shape[1], self._zs_ext
         r = o.shape[0]
         pg = [g]  # Φ^i G, i = 0..L-1 (products with the thin factor, not the powers of Φ)
         for _ in range(lift - 1):

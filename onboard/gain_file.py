@@ -547,6 +547,20 @@ def block_rigid_body_indices(meta: GainMeta, n_p: int) -> NDArray[np.intp]:
     )
 
 
+def measured_state_indices(gain: GainFile) -> NDArray[np.intp] | None:
+    """The block-0 state each measurement of ``gain`` is: C of Eq. (17b) is a selector, the
+    airspeed row ΔV_a = Δu_r at trim (offline_synth.augment.measurement_matrix); None when a
+    measurement is not one of the model's states (then the innovations are not available)."""
+    names = list(gain.meta.state_names[: gain.meta.block_size])
+    out = []
+    for m in gain.meta.measurement_names:
+        s = "u_r" if m == "V_a" else m
+        if s not in names:
+            return None
+        out.append(names.index(s))
+    return np.array(out, dtype=np.intp)
+
+
 def names_with_units(names: Sequence[str], units: Sequence[str]) -> list[str]:
     """``["u [m/s]", ...]`` for messages and plots."""
     return [f"{n} [{u}]" for n, u in zip(names, units, strict=True)]

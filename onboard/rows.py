@@ -19,10 +19,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:
+    from onboard.consistency import ConsistencyState
 
 _NAN3 = (math.nan, math.nan, math.nan)
 _F64 = np.dtype(np.float64)
@@ -89,6 +92,8 @@ class EstimateRow:
     turb_var_horiz_m2ps2, turb_var_vert_m2ps2: the turbulence estimate (onboard.turbulence),
         the variance of the wind about its mean per horizontal axis (σ_u² = σ_v²) and
         vertically (σ_w²), m²/s²: WIND_COV's var_horiz / var_vert. None when not estimated.
+    consistency: the model-consistency monitor's state at the row's filter step (issue #18,
+        onboard.consistency: the windowed NIS per group, the verdict); None without a step.
     """
 
     time_s: float
@@ -106,6 +111,7 @@ class EstimateRow:
     cov_total_ned: NDArray[np.float64] | None = None
     turb_var_horiz_m2ps2: float | None = None
     turb_var_vert_m2ps2: float | None = None
+    consistency: ConsistencyState | None = None
 
     def __post_init__(self) -> None:
         # Normalized in the instance dict (what object.__setattr__ does on a frozen dataclass).
@@ -150,7 +156,7 @@ class EstimateRow:
             time_s=float(time_s), valid=bool(valid), wind_ned_mps=wind_ned_mps, var_ned_m2ps2=var_ned_m2ps2,
             cov_ned=cov_ned, reason=reason, parametric=bool(parametric), position_ned_m=position_ned_m,
             time_usec=time_usec, alt_msl_m=alt_msl_m, airspeed=None, gain=None,
-            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None,
+            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None, consistency=None,
         )  # fmt: skip
         return row
 
@@ -215,7 +221,7 @@ def step_row(
         time_s=time_s, valid=True, wind_ned_mps=wind_ned_mps, var_ned_m2ps2=cov_ned.diagonal(),
         cov_ned=cov_ned, reason="", parametric=parametric, position_ned_m=position_ned_m,
         time_usec=time_usec, alt_msl_m=alt_msl_m, airspeed=None, gain=None,
-            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None,
+            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None, consistency=None,
     )  # fmt: skip
     return row
 
@@ -230,6 +236,6 @@ def invalid_step_row(time_s: float, reason: str, parametric: bool, time_usec: in
         time_s=time_s, valid=False, wind_ned_mps=NAN3_RO, var_ned_m2ps2=NAN3_RO, cov_ned=NAN33_RO,
         reason=reason, parametric=parametric, position_ned_m=None, time_usec=time_usec, alt_msl_m=None,
         airspeed=None, gain=None,
-            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None,
+            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None, consistency=None,
     )  # fmt: skip
     return row

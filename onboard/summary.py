@@ -120,6 +120,11 @@ def format_summary(s: Mapping[str, Any]) -> str:
             f"{air['time_on_fallback_gain_s']:.1f} s, blending {air['time_blending_s']:.1f} s; switches "
             f"{air['switches']}" + ("" if jump is None else f" (largest jump {jump:.2f} m/s)")
             + "; steps by status: " + (", ".join(f"{k} {v}" for k, v in st.items()) or "none"))
+    con = est.get("consistency")  # (issue #18: the gain against the aircraft's motion)
+    if isinstance(con, Mapping):
+        from onboard.consistency import summary_line
+
+        lines.append("  " + summary_line(con))
     d = s.get("drops") or {}
     sink_drops = d.get("sinks") or {}
     lines.append(f"  drops: intake {d.get('intake_records', 0)} records"

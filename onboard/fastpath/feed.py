@@ -76,6 +76,10 @@ class Estimator(Protocol):
 
     def _measure(self, t: float) -> EstimateRow | Measured: ...
 
+    def _check(
+        self, row: EstimateRow, t: float, nu: NDArray[np.float64] | None, unc: StepUncertainty
+    ) -> None: ...
+
 #: feed_columns runs its deferred filter steps (and hands their rows over) this often at most
 _DEFER_STEPS = 500
 _COLUMN_TYPES = (Attitude, PositionNed, ActuatorOutputs, BodyRates, VfrHud)  # a ColumnBatch's columns
@@ -175,29 +179,48 @@ class Deferred:
         xyz = np.fromiter(self.xyz, np.float64, len(self.xyz)).reshape(self.n, 3)
         pair = self.pair
         srcs: list[int] = []
+        nus: list[NDArray[np.float64] | None]
         if pair is None:
             means, covs = filt.step_many(uy)
+            nus = list(filt.innovations) if filt.innovations is not None else [None] * self.n
         else:
             self.run_na(pair)
             na = self.na_out[0] if len(self.na_out) == 1 else (
                 np.concatenate([m for m, _ in self.na_out]), np.concatenate([c for _, c in self.na_out]))
             means, covs, srcs = pair.step_many(uy, self.va_step, self.want, na)
+            nus = self._va_innovations(pair)
         offset, origin = self.align.offset_s, self.align.t_origin_s or 0.0
         run_times = [t + offset - origin for t in self.times]  # StreamAlignment.run_time
         t_usec = [round(t * 1e6) for t in self.times]
         rows = step_rows(run_times, means, covs, self.parametric, xyz, t_usec)
+        est = self._est
         if pair is not None:
             for row, src, st, u in zip(rows, srcs, self.status, self.unc, strict=True):
                 if src or st != "ok":
                     mark_airspeed(row, st, src)
                 if attach_uncertainty(row, u, src):
-                    self._est.counters.note_converging()
+                    est.counters.note_converging()
         else:
             for row, u in zip(rows, self.unc, strict=True):
                 if attach_uncertainty(row, u, 0):
-                    self._est.counters.note_converging()
+                    est.counters.note_converging()
+        for row, t, nu, u in zip(rows, self.times, nus, self.unc, strict=True):
+            est._check(row, t, nu, u)  # (the consistency monitor's steps, in order)
         self.done += rows
         self._clear()
+
+
+    def _va_innovations(self, pair: FilterPair) -> list[NDArray[np.float64] | None]:
+        """The airspeed filter's innovation of each deferred step (None where it did not step:
+        the consistency monitor watches the gain's own filter), from its step_many."""
+        nu = pair.va.innovations
+        steps = [i for i, s in enumerate(self.va_step) if s]
+        out: list[NDArray[np.float64] | None] = [None] * self.n
+        if nu is None or not steps:
+            return out
+        for j, i in enumerate(steps):
+            out[i] = nu[j]
+        return out
 
 
 def feed_columns(

@@ -32,7 +32,7 @@ def step_rows(
         row.__dict__.update(
             time_s=t, valid=True, wind_ned_mps=w, var_ned_m2ps2=c.diagonal(), cov_ned=c, reason="",
             parametric=parametric, position_ned_m=x, time_usec=tu, alt_msl_m=None, airspeed=None, gain=None,
-            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None,
+            cov_total_ned=None, turb_var_horiz_m2ps2=None, turb_var_vert_m2ps2=None, consistency=None,
         )  # fmt: skip
         rows.append(row)
     return rows

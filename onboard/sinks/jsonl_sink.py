@@ -1,7 +1,7 @@
 """JSON-lines sink: one JSON object per row, the CSV's numbers plus the covariances.
 
 The version of a line is its set of keys (there is no version key); :func:`parse_jsonl_line`
-reads versions 1, 2 and 3.
+reads versions 1, 2, 3 and 4.
 
 Version 1 keys: ``time_s`` (s since first sample), ``valid`` (bool), ``wind_n``, ``wind_e``,
 ``wind_d`` (m/s, NED), ``var_n``, ``var_e``, ``var_d`` (m²/s², the parametric variance: the
@@ -27,6 +27,17 @@ estimated). A version-1 or version-2 line reads back with ``cov_total_ned`` and 
 turbulence None. An invalid "converging: sigma_h …" row keeps the filter's wind and covariances
 (what the filter says, not a promise).
 
+Version 4 (issue #18): a row with a filter step (valid, "converging: …" or "model mismatch: …")
+also has the model-consistency monitor's state (``EstimateRow.consistency``, onboard.consistency):
+``nis`` ({"position", "attitude", "rates", "airspeed"}: the windowed mean normalised innovation
+squared per dimension of each group, ``null`` for a group not measured or an empty window),
+``nis_ratio`` (the largest nis / bound of the judged groups: a mismatch above 1; ``null`` while
+checking), ``nis_window_s`` (s of filter steps in the window), ``checked_s`` (s of filter steps
+checked since the start), ``nis_lag1`` (per group, the standardised innovations' lag-1
+correlation over the window) and ``consistency`` ("checking", "consistent", "mismatch"). Rows
+without a filter step (turns, stale streams) and lines of versions 1–3 read back with
+``consistency`` None.
+
 Non-finite numbers (invalid rows) are written as JSON ``null`` so that every line is strict
 JSON; readers map null back to NaN (:func:`parse_jsonl_line` does; a ``null`` turbulence
 reads back as None). Floats use Python's shortest round-trip text. Each line (a replay: each
@@ -44,6 +55,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from onboard.consistency import GROUP_NAMES, ConsistencyState
 from onboard.rows import EstimateRow
 from onboard.sinks.base import LineOutput
 
@@ -64,11 +76,12 @@ def _matrix(c: np.ndarray) -> list[list[float | None]]:
 
 
 def row_to_json_dict(row: EstimateRow) -> dict[str, Any]:
-    """The JSON object of one row (version 3; the module docstring lists the keys)."""
+    """The JSON object of one row (version 4; the module docstring lists the keys)."""
     w, v = row.wind_ned_mps.tolist(), row.var_ned_m2ps2.tolist()
     cov = _matrix(row.cov_ned)
     total = row.cov_total_ned
-    return {
+    c = row.consistency
+    d: dict[str, Any] = {
         "time_s": row.time_s,
         "valid": row.valid,
         "wind_n": _num(w[0]), "wind_e": _num(w[1]), "wind_d": _num(w[2]),
@@ -82,11 +95,38 @@ def row_to_json_dict(row: EstimateRow) -> dict[str, Any]:
         "turb_var_vert": _num(row.turb_var_vert_m2ps2),
         **({} if row.airspeed is None else {"airspeed": row.airspeed, "gain": row.gain}),
     }  # fmt: skip
+    if c is not None:
+        d["nis"] = {g: _num(x) for g, x in zip(GROUP_NAMES, c.nis, strict=True)}
+        d["nis_ratio"] = _num(c.ratio)
+        d["nis_window_s"] = c.window_s
+        d["checked_s"] = c.checked_s
+        d["nis_lag1"] = {g: _num(x) for g, x in zip(GROUP_NAMES, c.lag1, strict=True)}
+        d["consistency"] = c.status
+    return d
+
+
+def _consistency(d: dict[str, Any]) -> ConsistencyState | None:
+    """A version-4 line's monitor state (None for a line without one)."""
+    status = d.get("consistency")
+    if status is None:
+        return None
+    nis, lag = d.get("nis") or {}, d.get("nis_lag1") or {}
+
+    def opt(x: Any) -> float | None:
+        return None if x is None else float(x)
+
+    reason = d["reason"] if status == "mismatch" and d["reason"].startswith("model mismatch") else None
+    return ConsistencyState(
+        nis=tuple(opt(nis.get(g)) for g in GROUP_NAMES), ratio=opt(d.get("nis_ratio")),
+        window_s=float(d.get("nis_window_s") or 0.0), checked_s=float(d.get("checked_s") or 0.0),
+        lag1=tuple(opt(lag.get(g)) for g in GROUP_NAMES), status=str(status), reason=reason,
+    )  # fmt: skip
 
 
 def parse_jsonl_line(line: str) -> EstimateRow:
     """Inverse of the sink's encoding (null → NaN; a null turbulence → None), for lines of
-    versions 1, 2 and 3 (a line without ``cov_total`` gives ``cov_total_ned`` None)."""
+    versions 1 to 4 (a line without ``cov_total`` gives ``cov_total_ned`` None, one without
+    ``consistency`` a row whose ``consistency`` is None)."""
     d = json.loads(line)
 
     def f(x: Any) -> float:
@@ -110,6 +150,7 @@ def parse_jsonl_line(line: str) -> EstimateRow:
         cov_total_ned=None if total is None else np.array([[f(c) for c in r] for r in total]),
         turb_var_horiz_m2ps2=opt(d.get("turb_var_horiz")),
         turb_var_vert_m2ps2=opt(d.get("turb_var_vert")),
+        consistency=_consistency(d),
     )
 
 

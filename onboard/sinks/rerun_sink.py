@@ -16,6 +16,8 @@ entity                                  content                                 
 ``turbulence/sigma_horiz``,             the turbulence estimate as a 1-σ (m/s):    rows with a
 ``turbulence/sigma_vert``               sqrt(turb_var_horiz), sqrt(turb_var_vert)  turbulence
                                                                                    estimate
+``consistency/nis_{group}``,            the windowed mean NIS per group and the    rows with a
+``consistency/ratio``                   verdict's ratio (issue #18; > 1 mismatch)  filter step
 ``validity``                            1.0 valid / 0.0 invalid                    every row
 ``validity/reason``                     TextLog when the reason changes            changes
 ``track/position``                      Points3D, vehicle NED position (m)         rows with a
@@ -73,6 +75,7 @@ from urllib.parse import urlparse
 
 import numpy as np
 
+from onboard.consistency import GROUP_NAMES
 from onboard.errors import ConfigError, ConnectionError_, missing_dependency
 from onboard.rows import EstimateRow
 
@@ -88,6 +91,8 @@ _TOTAL_BAND = ("_total_plus2sigma", "_total_minus2sigma")
 _WIND_SERIES = tuple(f"wind/{c}{s}" for c in _COMPONENTS for s in ("", *_PARAMETRIC_BAND))
 _TOTAL_SERIES = tuple(f"wind/{c}{s}" for c in _COMPONENTS for s in _TOTAL_BAND)
 _TURBULENCE = ("turbulence/sigma_horiz", "turbulence/sigma_vert")
+_NIS = tuple(f"consistency/nis_{g}" for g in GROUP_NAMES)
+_RATIO = "consistency/ratio"
 
 
 def _import_rerun() -> ModuleType:
@@ -123,8 +128,9 @@ def make_blueprint() -> rrb.Blueprint:
                 rrb.Spatial3DView(origin="track", name="track (NED) and wind",
                                   time_ranges=whole_track),
                 rrb.TimeSeriesView(origin="turbulence", name="turbulence σ (m/s)"),
+                rrb.TimeSeriesView(origin="consistency", name="model consistency: windowed NIS, ratio"),
                 rrb.TimeSeriesView(origin="validity", name="validity (1 = valid)"),
-                row_shares=[3, 1, 1],
+                row_shares=[3, 1, 1, 1],
             ),
             column_shares=[1, 1],
         ),
@@ -171,7 +177,7 @@ class RerunSink:
         # The buffer: entity -> (times, values) of scalars; entity -> times of Clears; the
         # reason transitions, the positions and the arrows.
         self._scalars: dict[str, tuple[list[float], list[float]]] = {
-            p: ([], []) for p in ("validity", *_WIND_SERIES, *_TOTAL_SERIES, *_TURBULENCE)}
+            p: ([], []) for p in ("validity", *_WIND_SERIES, *_TOTAL_SERIES, *_TURBULENCE, *_NIS, _RATIO)}
         self._clears: dict[str, list[float]] = {p: [] for p in (*_WIND_SERIES, *_TOTAL_SERIES)}
         self._texts: tuple[list[float], list[str], list[str]] = ([], [], [])
         self._positions: tuple[list[float], list[list[float]]] = ([], [])
@@ -257,6 +263,11 @@ class RerunSink:
         for path, name, color in ((_TURBULENCE[0], "σ_u = σ_v (horizontal)", (148, 103, 189)),
                                   (_TURBULENCE[1], "σ_w (vertical)", (140, 86, 75))):
             rec.log(path, rr.SeriesLines(colors=[color], names=[name]), static=True)
+        for path, g, color in zip(_NIS, GROUP_NAMES, ((31, 119, 180), (44, 160, 44), (214, 39, 40),
+                                                       (255, 127, 14)), strict=True):  # fmt: skip
+            rec.log(path, rr.SeriesLines(colors=[color], names=[f"NIS {g}"]), static=True)
+        rec.log(_RATIO, rr.SeriesLines(colors=[(0, 0, 0)], names=["ratio (> 1: mismatch)"], widths=[2.0]),
+                static=True)
         rec.log("validity", rr.SeriesLines(colors=[(120, 120, 120)], names=["valid"]),
                 static=True)
 
@@ -309,6 +320,17 @@ class RerunSink:
                 ts, xs = sc[path]
                 ts.append(t)
                 xs.append(math.sqrt(var_turb))
+        con = row.consistency
+        if con is not None:
+            for path, x in zip(_NIS, con.nis, strict=True):
+                if x is not None:
+                    ts, xs = sc[path]
+                    ts.append(t)
+                    xs.append(x)
+            if con.ratio is not None:
+                ts, xs = sc[_RATIO]
+                ts.append(t)
+                xs.append(con.ratio)
         if row.position_ned_m is not None:
             pos = row.position_ned_m.tolist()
             self._positions[0].append(t)

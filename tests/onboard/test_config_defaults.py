@@ -35,6 +35,11 @@ def _documented(text: str) -> dict[str, float]:
 def _default(name: str) -> float:
     """The estimator's default of a settings key, in the key's unit (degrees for *_deg/_dps)."""
     cfg = estimator_config(EstimatorSettings())
+    con = {"consistency_window_s": "window_s", **{f"nis_bound_{g}": f"bound_{g}" for g in
+           ("attitude", "rates", "airspeed", "position")}}  # fmt: skip
+    if name in con:  # the consistency check's keys (issue #18): a bound of None is written 0
+        v = getattr(cfg.consistency, con[name])
+        return 0.0 if v is None else float(v)
     for obj in (cfg, cfg.envelope, cfg.health, cfg.uncertainty):
         for attr in (name, name.replace("_deg", "_rad").replace("_dps", "_radps")):
             if hasattr(obj, attr):

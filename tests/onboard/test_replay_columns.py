@@ -175,10 +175,38 @@ def _assert_same(a: list[EstimateRow], b: list[EstimateRow]) -> None:
         # the total covariance and the turbulence estimate (issue #14), valid and converging rows
         assert (x.cov_total_ned is None) == (y.cov_total_ned is None)
         if x.cov_total_ned is not None:
-            assert x.valid or x.reason.startswith("converging")
+            assert x.valid or x.reason.startswith(("converging", "model mismatch"))
             np.testing.assert_allclose(x.cov_total_ned, y.cov_total_ned, rtol=1e-9, atol=1e-15)
         assert x.turb_var_horiz_m2ps2 == y.turb_var_horiz_m2ps2
         assert x.turb_var_vert_m2ps2 == y.turb_var_vert_m2ps2
+        # the consistency monitor's state (issue #18): the same, its NIS to rounding (the
+        # columns' innovations come from the lifted system's outputs, not x[sel] directly)
+        cx, cy = x.consistency, y.consistency
+        assert (cx is None) == (cy is None)
+        if cx is not None and cy is not None:
+            assert (cx.status, cx.window_s, cx.checked_s) == (cy.status, cy.window_s, cy.checked_s)
+            assert cx.reason == cy.reason
+            for u, v in ((cx.nis, cy.nis), (cx.lag1, cy.lag1), ((cx.ratio,), (cy.ratio,))):
+                assert [a is None for a in u] == [b is None for b in v]
+                np.testing.assert_allclose([a for a in u if a is not None], [b for b in v if b is not None],
+                                           rtol=1e-9, atol=1e-12)  # fmt: skip
+
+
+def _assert_same_summary(a: dict[str, Any], b: dict[str, Any]) -> None:
+    """Summaries equal, exactly but for the consistency section's NIS figures (to rounding, as
+    in _assert_same)."""
+    a, b = dict(a), dict(b)
+    ea, eb = dict(a.pop("estimator")), dict(b.pop("estimator"))
+    ca, cb = ea.pop("consistency"), eb.pop("consistency")
+    assert (a, ea) == (b, eb)
+    num = ("max_nis", "max_ratio", "lag1_model")
+    assert {k: v for k, v in ca.items() if k not in num} == {k: v for k, v in cb.items() if k not in num}
+    for k in num:
+        va = list(ca[k].values()) if isinstance(ca[k], dict) else [ca[k]]
+        vb = list(cb[k].values()) if isinstance(cb[k], dict) else [cb[k]]
+        assert [x is None for x in va] == [x is None for x in vb]
+        fa, fb = [x for x in va if x is not None], [x for x in vb if x is not None]
+        np.testing.assert_allclose(fa, fb, rtol=1e-9)
 
 
 def _faulty(src: Path, dst: Path) -> Path:
@@ -207,7 +235,7 @@ def test_columnar_replay_equals_the_record_by_record_replay(tmp_path: Path, gain
     for log in (damaged, _faulty(tmp_path / "f.tlog", tmp_path / "faulty.tlog")):
         rows_a, sum_a = _replay(log, gain_name, False)
         rows_b, sum_b = _replay(log, gain_name, True)
-        assert sum_b == sum_a
+        _assert_same_summary(sum_b, sum_a)
         _assert_same(rows_b, rows_a)
         assert sum_a["rows_valid"] > 100
     assert sum_a["estimator"]["duplicates"] > 0 and sum_a["estimator"]["reboots"] > 0
@@ -220,7 +248,7 @@ def test_columnar_replay_equals_record_by_record_on_real_tlogs(real_data_dir: Pa
     for log in logs:
         rows_a, sum_a = _replay(log, None, False)
         rows_b, sum_b = _replay(log, None, True)
-        assert sum_b == sum_a, log.name
+        _assert_same_summary(sum_b, sum_a)
         _assert_same(rows_b, rows_a)
 
 

@@ -100,6 +100,14 @@ def test_replay_rerun_file_reads_back(tmp_path: Path, nominal_gain_path: Path, g
     expected |= {f"turbulence/sigma_{a}": len(valid) for a in ("horiz", "vert")}
     expected |= {"validity": len(ref), "validity/reason": len(transitions),
                  "track/position": len(with_pos), "track/wind": len(arrows)}
+    # the consistency monitor (issue #18): each group's windowed NIS and the ratio, where set
+    cons = [x.consistency for x in ref if x.consistency is not None]
+    for j, g in enumerate(("position", "attitude", "rates", "airspeed")):
+        n_g = sum(c.nis[j] is not None for c in cons)
+        if n_g:
+            expected[f"consistency/nis_{g}"] = n_g
+    if any(c.ratio is not None for c in cons):
+        expected["consistency/ratio"] = sum(c.ratio is not None for c in cons)
     assert {k: len(v) for k, v in ents.items()} == expected
 
     # Times and values: validity for every row, the mean wind and ±2σ of the valid rows.
