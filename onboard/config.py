@@ -523,6 +523,7 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
         unc = dataclasses.replace(unc, converged_sigma_h_mps=None)
     from onboard.consistency import ConsistencyConfig
 
+    con_kw["explicit"] = frozenset(k for k in con_kw if k.startswith("bound_"))
     return EstimatorConfig(envelope=EnvelopeConfig(**env_kw), health=HealthConfig(**health_kw),
                            uncertainty=unc, consistency=ConsistencyConfig(**con_kw), **est_kw)  # fmt: skip
 

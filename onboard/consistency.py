@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,6 +58,8 @@ GROUPS: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("airspeed", (9,)),
 )
 GROUP_NAMES = tuple(g for g, _ in GROUPS)
+#: The gain metadata's ``extra`` key for its own bounds (ConsistencyConfig.for_gain).
+GAIN_BOUNDS_KEY = "consistency_bounds"
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,33 @@ class ConsistencyConfig:
     bound_rates: float | None = 42.0
     bound_airspeed: float | None = 5.0
     update_every_steps: int = 25  # S⁻¹ at the turbulence estimate of every N-th step
+    # the bound_* fields a config or the command line set: a gain's own bounds (for_gain) do
+    # not override them
+    explicit: frozenset[str] = frozenset()
+    bounds_source: str = "defaults"  # "defaults", "gain file" (for_gain), with "+ config" when set
+
+    def for_gain(self, extra: Mapping[str, object]) -> ConsistencyConfig:
+        """These settings with the gain's own bounds (its metadata's ``extra`` key
+        ``consistency_bounds``: {group: bound or None}, fitted on flights of its aircraft by
+        bench/consistency_fit.py) for each group the config did not set. A malformed entry is
+        ignored (the gain's checksum covers it, so it is the maker's, not the link's)."""
+        own = extra.get(GAIN_BOUNDS_KEY)
+        if not isinstance(own, Mapping):
+            return self
+        kw: dict[str, float | None] = {}
+        for g in GROUP_NAMES:
+            name = f"bound_{g}"
+            if name in self.explicit or g not in own:
+                continue
+            v = own[g]
+            if v is None:
+                kw[name] = None
+            elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
+                kw[name] = float(v)
+        if not kw:
+            return self
+        src = "gain file" + (" + config" if self.explicit else "")
+        return replace(self, bounds_source=src, **kw)  # type: ignore[arg-type]
 
     def bounds(self) -> dict[str, float | None]:
         return {
@@ -294,6 +323,11 @@ class ConsistencyMonitor:
         return ConsistencyState(tuple(nis), ratio, window, checked, tuple(lag), "mismatch", reason)
 
     # -- the run's summary ----------------------------------------------------------------
+    def _bounds_source(self) -> str:
+        """Where the bounds came from: "defaults", "config", "gain file" (+ " + config")."""
+        src = self.cfg.bounds_source
+        return "config" if self.cfg.explicit and src == "defaults" else src
+
     def summary(self, gain_name: str, airframe: str) -> dict[str, object]:
         """The summary's "consistency" section: the verdict of the run, when the first
         mismatch came (in filter-step time), how long the rows were mismatched, the largest
@@ -318,6 +352,7 @@ class ConsistencyMonitor:
             "max_nis": dict(zip(GROUP_NAMES, self.max_nis, strict=True)),
             "max_ratio": self.max_ratio,
             "bounds": self.cfg.bounds(),
+            "bounds_source": self._bounds_source(),
             "lag1_model": dict(zip(GROUP_NAMES, self._lag_model, strict=True)),
             "trips": dict(self.trips),
         }

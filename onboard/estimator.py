@@ -148,7 +148,7 @@ class Estimator:
         self.turbulence = TurbulenceEstimator(ucfg.turbulence, self.period_s, meas.v_trim, 76.0,
                                               ucfg.noise.airspeed_mps)  # fmt: skip
         self._limit = ucfg.converged_sigma_h_mps
-        ccfg = cfg.consistency  # the innovations' check (issue #18): the gain's own filter
+        ccfg = cfg.consistency.for_gain(gain.extra)  # the innovations' check (issue #18)
         self.consistency = ConsistencyMonitor(None, gain.n_y, gain.meta.rate_hz, ccfg,
                                               ucfg.mean_wind_walk_m2ps3)  # fmt: skip
         self._zeta_fresh = True  # the filters' wind states are zero (start, or a restart)

@@ -219,3 +219,28 @@ def test_report_only_keeps_rows_valid(box120_tlog: Path, tmp_path: Path) -> None
     assert [r["valid"] for r in outs[0]] == [r["valid"] for r in outs[1]]
     assert any(r.get("consistency") == "mismatch" for r in outs[0])
     assert not any("consistency" in r for r in outs[1])
+
+
+def test_a_gain_carries_its_own_bounds(nominal_va: GainFile, tmp_path: Path) -> None:
+    """A gain's metadata ``extra["consistency_bounds"]`` sets the bounds of the groups the
+    config does not; a config key wins over it; malformed entries (a string, a negative) are
+    ignored; the summary says where the bounds came from."""
+    from onboard.config import EstimatorSettings, estimator_config
+    from onboard.consistency import GAIN_BOUNDS_KEY
+    from onboard.estimator import Estimator
+
+    own = {"rates": 300.0, "airspeed": 7.0, "attitude": "x", "position": -1.0}
+    g = dataclasses.replace(nominal_va, extra={**dict(nominal_va.extra), GAIN_BOUNDS_KEY: own})
+    write_gain_file(tmp_path / "g.npz", g)
+    g2 = read_gain_file(tmp_path / "g.npz")
+    default = ConsistencyConfig()
+    est = Estimator(g2, estimator_config(EstimatorSettings()))
+    c = est.consistency.cfg
+    assert (c.bound_rates, c.bound_attitude, c.bound_airspeed, c.bound_position) == (
+        300.0, default.bound_attitude, 7.0, default.bound_position)  # fmt: skip
+    assert est.summary()["consistency"]["bounds_source"] == "gain file"  # type: ignore[index]
+    est = Estimator(g2, estimator_config(EstimatorSettings(nis_bound_rates=50.0)))
+    assert est.consistency.cfg.bound_rates == 50.0
+    assert est.summary()["consistency"]["bounds_source"] == "gain file + config"  # type: ignore[index]
+    est = Estimator(nominal_va, estimator_config(EstimatorSettings(nis_bound_rates=50.0)))
+    assert est.summary()["consistency"]["bounds_source"] == "config"  # type: ignore[index]

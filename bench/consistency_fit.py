@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""Fit the model-consistency bounds of a gain from matched training flights (issue #18 item 4).
+
+The bounds of onboard/consistency.py are not χ² quantiles (the windowed NIS of a fixed-gain
+filter's correlated innovations is not χ²-distributed, and the error model leaves out what the
+total covariance's empirical floor covers): they are fitted here, on flights where the gain IS
+the aircraft's, and scored elsewhere (bench/consistency.py, other seeds). The rule: per group,
+the largest windowed mean NIS (``nis`` of the JSON lines, version 4, rows with a verdict, i.e.
+``nis_ratio`` set) over all the flights, times ``--margin`` (default 1.5), rounded up to two
+significant digits; the position group is reported and not judged (``--judge-position`` to fit
+it too).
+
+The flights are replays made by bench/calibration.py (its ``<out>/flights/*/replay.jsonl``), e.g.
+the defaults' training set (the MTD in sitl, θ drawn from Table 5, seeds 900–902)::
+
+    .venv/bin/python bench/calibration.py --seeds 3 --seed-base 900 --out out/consistency_train
+    .venv/bin/python bench/consistency_fit.py out/consistency_train
+
+and a JSBSim aircraft's own (its gain on flights JSBSim flies)::
+
+    .venv/bin/python bench/calibration.py --engine jsbsim --aircraft Rascal110 --seeds 3 \\
+        --seed-base 900 --out out/consistency_train_rascal110
+    .venv/bin/python bench/consistency_fit.py out/consistency_train_rascal110 \\
+        --write-gain onboard/data/rascal110_gpc_va.npz
+
+``--write-gain G`` stores the bounds in G's metadata (``extra["consistency_bounds"]``, which the
+runtime reads: ConsistencyConfig.for_gain), rewriting G with a new checksum; its arrays and the
+rest of its metadata stay as they were. Exit 0; 2 on bad arguments or no usable replay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from onboard.consistency import GAIN_BOUNDS_KEY, GROUP_NAMES  # noqa: E402
+
+
+def round_up(x: float, digits: int = 2) -> float:
+    """x rounded up to ``digits`` significant digits (42.01 → 43; 3.96 → 4.0)."""
+    if not x > 0:
+        return x
+    e = math.floor(math.log10(x)) - digits + 1
+    return math.ceil(x / 10**e - 1e-9) * 10**e
+
+
+def flight_maxima(path: Path) -> dict[str, float | None]:
+    """The largest windowed mean NIS per group over the rows of one replay that have a
+    verdict (the window held ``min_window_s``); None for a group never measured."""
+    out: dict[str, float | None] = dict.fromkeys(GROUP_NAMES)
+    with path.open() as f:
+        for line in f:
+            d = json.loads(line)
+            if d.get("nis_ratio") is None:
+                continue
+            for g, v in (d.get("nis") or {}).items():
+                if v is not None and g in out:
+                    m = out[g]
+                    out[g] = v if m is None else max(m, v)
+    return out
+
+
+def fit(replays: Sequence[Path], margin: float, judge_position: bool) -> dict[str, object]:
+    """Per-flight maxima, their maximum, and the bounds (module docstring)."""
+    per = {str(p.parent.name): flight_maxima(p) for p in replays}
+    worst: dict[str, float | None] = {}
+    for g in GROUP_NAMES:
+        vals = [m[g] for m in per.values() if m[g] is not None]
+        worst[g] = max(vals) if vals else None  # type: ignore[type-var]
+    bounds: dict[str, float | None] = {}
+    for g, w in worst.items():
+        bounds[g] = None if w is None or (g == "position" and not judge_position) else round_up(w * margin)
+    return {"flights": per, "max": worst, "margin": margin, "bounds": bounds}
+
+
+def write_gain(path: Path, bounds: dict[str, float | None]) -> None:
+    from onboard.gain_file import read_gain_file, write_gain_file
+
+    g = read_gain_file(path)
+    extra = {**dict(g.extra), GAIN_BOUNDS_KEY: bounds}
+    write_gain_file(path, dataclasses.replace(g, extra=extra))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="bench/consistency_fit.py",
+        description="Fit the model-consistency bounds (issue #18) from matched training replays: the "
+        "largest windowed NIS per group times --margin.",
+    )
+    ap.add_argument(
+        "dirs",
+        nargs="+",
+        metavar="DIR",
+        help="bench/calibration.py output directories (their flights/*/replay.jsonl)",
+    )
+    ap.add_argument("--margin", type=float, default=1.5, help="bound = margin × the largest window (1.5)")
+    ap.add_argument("--judge-position", action="store_true", help="fit a bound for the position group too")
+    ap.add_argument(
+        "--write-gain",
+        metavar="GAIN",
+        type=Path,
+        help="store the bounds in this gain file's metadata (extra['consistency_bounds'])",
+    )
+    ap.add_argument("--json", metavar="FILE", type=Path, help="also write the fit as JSON")
+    a = ap.parse_args(argv)
+    if not (a.margin >= 1.0 and math.isfinite(a.margin)):
+        print("consistency_fit: --margin must be a number >= 1", file=sys.stderr)
+        return 2
+    replays = sorted(p for d in a.dirs for p in Path(d).glob("flights/*/replay.jsonl"))
+    if not replays:
+        print(f"consistency_fit: no flights/*/replay.jsonl under {', '.join(a.dirs)}", file=sys.stderr)
+        return 2
+    res = fit(replays, a.margin, a.judge_position)
+    if all(v is None for v in res["max"].values()):  # type: ignore[attr-defined]
+        print(
+            "consistency_fit: no row with a verdict (nis_ratio) in the replays: JSON lines "
+            "version 4 from `python -m onboard replay --jsonl` is needed",
+            file=sys.stderr,
+        )
+        return 2
+    for name, m in res["flights"].items():  # type: ignore[attr-defined]
+        print(f"{name:44s} " + "  ".join(f"{g} {'-' if v is None else f'{v:7.2f}'}" for g, v in m.items()))
+    print(
+        f"largest windows ({len(replays)} flights): "
+        + ", ".join(f"{g} {'-' if v is None else f'{v:.2f}'}" for g, v in res["max"].items())
+    )  # type: ignore[attr-defined]
+    print("bounds: " + ", ".join(f"{g} {v}" for g, v in res["bounds"].items()))  # type: ignore[attr-defined]
+    print(
+        "[estimator] keys: "
+        + ", ".join(f"nis_bound_{g} = {0.0 if v is None else v}" for g, v in res["bounds"].items())
+    )  # type: ignore[attr-defined]
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=1) + "\n")
+    if a.write_gain:
+        try:
+            write_gain(a.write_gain, res["bounds"])  # type: ignore[arg-type]
+        except Exception as exc:
+            print(f"consistency_fit: {a.write_gain}: {exc}", file=sys.stderr)
+            return 2
+        print(f"wrote the bounds into {a.write_gain} (extra['{GAIN_BOUNDS_KEY}'])")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
