@@ -37,6 +37,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -68,13 +69,13 @@ def flight_maxima(path: Path) -> dict[str, float | None]:
     return out
 
 
-def fit(replays: Sequence[Path], margin: float, judge_position: bool) -> dict[str, object]:
+def fit(replays: Sequence[Path], margin: float, judge_position: bool) -> dict[str, Any]:
     """Per-flight maxima, their maximum, and the bounds (module docstring)."""
     per = {str(p.parent.name): flight_maxima(p) for p in replays}
     worst: dict[str, float | None] = {}
     for g in GROUP_NAMES:
-        vals = [m[g] for m in per.values() if m[g] is not None]
-        worst[g] = max(vals) if vals else None  # type: ignore[type-var]
+        vals = [v for m in per.values() if (v := m[g]) is not None]
+        worst[g] = max(vals) if vals else None
     bounds: dict[str, float | None] = {}
     for g, w in worst.items():
         bounds[g] = None if w is None or (g == "position" and not judge_position) else round_up(w * margin)
@@ -119,29 +120,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"consistency_fit: no flights/*/replay.jsonl under {', '.join(a.dirs)}", file=sys.stderr)
         return 2
     res = fit(replays, a.margin, a.judge_position)
-    if all(v is None for v in res["max"].values()):  # type: ignore[attr-defined]
+    if all(v is None for v in res["max"].values()):
         print(
             "consistency_fit: no row with a verdict (nis_ratio) in the replays: JSON lines "
             "version 4 from `python -m onboard replay --jsonl` is needed",
             file=sys.stderr,
         )
         return 2
-    for name, m in res["flights"].items():  # type: ignore[attr-defined]
+    for name, m in res["flights"].items():
         print(f"{name:44s} " + "  ".join(f"{g} {'-' if v is None else f'{v:7.2f}'}" for g, v in m.items()))
     print(
         f"largest windows ({len(replays)} flights): "
         + ", ".join(f"{g} {'-' if v is None else f'{v:.2f}'}" for g, v in res["max"].items())
-    )  # type: ignore[attr-defined]
-    print("bounds: " + ", ".join(f"{g} {v}" for g, v in res["bounds"].items()))  # type: ignore[attr-defined]
+    )
+    print("bounds: " + ", ".join(f"{g} {v}" for g, v in res["bounds"].items()))
     print(
         "[estimator] keys: "
         + ", ".join(f"nis_bound_{g} = {0.0 if v is None else v}" for g, v in res["bounds"].items())
-    )  # type: ignore[attr-defined]
+    )
     if a.json:
         a.json.write_text(json.dumps(res, indent=1) + "\n")
     if a.write_gain:
         try:
-            write_gain(a.write_gain, res["bounds"])  # type: ignore[arg-type]
+            write_gain(a.write_gain, res["bounds"])
         except Exception as exc:
             print(f"consistency_fit: {a.write_gain}: {exc}", file=sys.stderr)
             return 2
