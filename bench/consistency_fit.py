@@ -42,7 +42,13 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from onboard.consistency import GAIN_BOUNDS_KEY, GROUP_NAMES  # noqa: E402
+from onboard.consistency import ACTUATOR_KEYS, GAIN_BOUNDS_KEY, GROUP_NAMES  # noqa: E402
+
+Z_FLOOR = 0.1  # the actuator z bound when every matched window is below it
+
+
+def _f3(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
 
 
 def round_up(x: float, digits: int = 2) -> float:
@@ -50,20 +56,23 @@ def round_up(x: float, digits: int = 2) -> float:
     if not x > 0:
         return x
     e = math.floor(math.log10(x)) - digits + 1
-    return math.ceil(x / 10**e - 1e-9) * 10**e
+    return round(math.ceil(x / 10**e - 1e-9) * 10**e, 12)
 
 
 def flight_maxima(path: Path) -> dict[str, float | None]:
     """The largest windowed mean NIS per group over the rows of one replay that have a
-    verdict (the window held ``min_window_s``); None for a group never measured."""
-    out: dict[str, float | None] = dict.fromkeys(GROUP_NAMES)
+    verdict (the window held ``min_window_s``), None for a group never measured; and under
+    ``actuators`` the largest z of a decided window over the rival actuator maps."""
+    out: dict[str, float | None] = dict.fromkeys((*GROUP_NAMES, *(f"z:{k}" for k in ACTUATOR_KEYS)))
     with path.open() as f:
         for line in f:
             d = json.loads(line)
             if d.get("nis_ratio") is None:
                 continue
-            for g, v in (d.get("nis") or {}).items():
-                if v is not None and g in out:
+            vals = [(g, v) for g, v in (d.get("nis") or {}).items() if g in out]
+            vals += [(f"z:{k}", z) for k, z in (d.get("actuator_z") or {}).items()]
+            for g, v in vals:
+                if v is not None:
                     m = out[g]
                     out[g] = v if m is None else max(m, v)
     return out
@@ -73,13 +82,21 @@ def fit(replays: Sequence[Path], margin: float, judge_position: bool) -> dict[st
     """Per-flight maxima, their maximum, and the bounds (module docstring)."""
     per = {str(p.parent.name): flight_maxima(p) for p in replays}
     worst: dict[str, float | None] = {}
-    for g in GROUP_NAMES:
+    for g in per[next(iter(per))] if per else ():
         vals = [v for m in per.values() if (v := m[g]) is not None]
         worst[g] = max(vals) if vals else None
     bounds: dict[str, float | None] = {}
-    for g, w in worst.items():
+    for g in GROUP_NAMES:
+        w = worst[g]
         bounds[g] = None if w is None or (g == "position" and not judge_position) else round_up(w * margin)
-    return {"flights": per, "max": worst, "margin": margin, "bounds": bounds}
+    # the actuator maps' z (onboard.actuator_check): a right map's windows sit near −1, a wrong
+    # one's near +1; the bound is margin × the largest matched window, at least Z_FLOOR (a rival
+    # must explain the motion better than the map in use to trip)
+    z_bounds: dict[str, float | None] = {}
+    for k in ACTUATOR_KEYS:
+        z = worst[f"z:{k}"]
+        z_bounds[k] = Z_FLOOR if z is None or z * margin <= Z_FLOOR else round_up(z * margin)
+    return {"flights": per, "max": worst, "margin": margin, "bounds": bounds, "actuator_z_bounds": z_bounds}
 
 
 def write_gain(path: Path, bounds: dict[str, float | None]) -> None:
@@ -120,7 +137,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"consistency_fit: no flights/*/replay.jsonl under {', '.join(a.dirs)}", file=sys.stderr)
         return 2
     res = fit(replays, a.margin, a.judge_position)
-    if all(v is None for v in res["max"].values()):
+    if all(res["max"].get(g) is None for g in GROUP_NAMES):
         print(
             "consistency_fit: no row with a verdict (nis_ratio) in the replays: JSON lines "
             "version 4 from `python -m onboard replay --jsonl` is needed",
@@ -134,6 +151,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         + ", ".join(f"{g} {'-' if v is None else f'{v:.2f}'}" for g, v in res["max"].items())
     )
     print("bounds: " + ", ".join(f"{g} {v}" for g, v in res["bounds"].items()))
+    zs = res["actuator_z_bounds"]
+    print(
+        "actuator maps, largest matched z -> bound: "
+        + ", ".join(f"{k} {_f3(res['max'][f'z:{k}'])} -> {b}" for k, b in zs.items())
+    )
     print(
         "[estimator] keys: "
         + ", ".join(f"nis_bound_{g} = {0.0 if v is None else v}" for g, v in res["bounds"].items())
@@ -142,7 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         a.json.write_text(json.dumps(res, indent=1) + "\n")
     if a.write_gain:
         try:
-            write_gain(a.write_gain, res["bounds"])
+            write_gain(a.write_gain, {**res["bounds"], "actuator_z": res["actuator_z_bounds"]})
         except Exception as exc:
             print(f"consistency_fit: {a.write_gain}: {exc}", file=sys.stderr)
             return 2

@@ -89,6 +89,7 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
     nis_bound_rates = 42.0                # (onboard/consistency.py; 0: the group is not judged)
     nis_bound_airspeed = 5.0
     nis_bound_position = 0.0              # 0: reported, not judged (the default: README)
+    actuator_check = true                 # false: no paired tests of the actuator map (issue #18)
 """
 
 from __future__ import annotations
@@ -207,6 +208,7 @@ class EstimatorSettings:
     nis_bound_rates: float | None = None
     nis_bound_airspeed: float | None = None
     nis_bound_position: float | None = None
+    actuator_check: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -489,7 +491,7 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
     con_keys = {"consistency_check": "enabled", "consistency_window_s": "window_s",
                 "consistency_invalidate": "invalidate", "nis_bound_attitude": "bound_attitude",
                 "nis_bound_rates": "bound_rates", "nis_bound_airspeed": "bound_airspeed",
-                "nis_bound_position": "bound_position"}  # fmt: skip
+                "nis_bound_position": "bound_position", "actuator_check": "actuator_check"}  # fmt: skip
     con_kw: dict[str, Any] = {}
     unc_kw: dict[str, Any] = {}
     env_kw: dict[str, float] = {}

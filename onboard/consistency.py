@@ -21,10 +21,15 @@ The windowed mean is not χ²-distributed: the innovations of a fixed-gain filte
 strongly correlated from step to step (the model's own lag-1 correlation Λ_ii / S_ii is 0.9 on
 the rates), and the model leaves out what the total covariance's empirical floor covers (the θ
 draw's trim, the ZOH/Galerkin residuals, the along-track position drift). So the bounds are not
-χ² quantiles but come from a bench (bench/consistency.py): matched flights (the MTD in sitl,
-θ drawn from Table 5, none to severe turbulence, seeds 900–902) set them; held-out matched and
-mismatched flights score them. The position group is reported and not judged: its innovation on
-matched flights is as large as on mismatched ones (the along-track drift; the bench shows it).
+χ² quantiles but are fitted (bench/consistency_fit.py) on matched training flights (the MTD in
+sitl, θ drawn from Table 5, none to severe turbulence, seeds 900–902), and scored on held-out
+matched and mismatched flights (bench/consistency.py). A gain may carry its own, fitted on
+flights of its aircraft (ConsistencyConfig.for_gain). The position group is reported and not
+judged: its windowed NIS on matched flights (up to 77) is as large as on mismatched ones.
+
+A wrong actuator sign or channel order can hide from the NIS (the wind states absorb it): the
+rival maps of onboard.actuator_check are tested against the map in use, pairwise, and a rival
+that explains the motion better than it (z above its bound) is a mismatch too.
 
 Whiteness: the lag-1 correlation of the standardised innovations e = ν / √diag S over the
 window, per group, Σ e_k·e_{k−1} / Σ e_k², beside the model's own (Σ Λ_ii / S_ii / m_g): reported,
@@ -46,6 +51,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from onboard.actuator_check import ActuatorCheck
 from onboard.error_model import InnovationModel
 
 Array = NDArray[np.float64]
@@ -60,6 +66,9 @@ GROUPS: tuple[tuple[str, tuple[int, ...]], ...] = (
 GROUP_NAMES = tuple(g for g, _ in GROUPS)
 #: The gain metadata's ``extra`` key for its own bounds (ConsistencyConfig.for_gain).
 GAIN_BOUNDS_KEY = "consistency_bounds"
+#: The rival actuator maps of onboard.actuator_check, by key (JSON lines' ``actuator_z``).
+ACTUATOR_KEYS = ("aileron_sign", "elevator_sign", "rudder_sign", "swap_aileron_rudder",
+                 "swap_aileron_elevator", "swap_elevator_rudder")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -82,6 +91,14 @@ class ConsistencyConfig:
     bound_rates: float | None = 42.0
     bound_airspeed: float | None = 5.0
     update_every_steps: int = 25  # S⁻¹ at the turbulence estimate of every N-th step
+    # the paired tests of the actuator map (onboard.actuator_check)
+    actuator_check: bool = True
+    actuator_min_energy: float = 3.0
+    # per rival map (ACTUATOR_KEYS order), the z above which a decided window trips (None: not
+    # judged): 1.5 × the largest decided window of the 24 training flights, at least 0.1
+    # (bench/consistency_fit.py: aileron 0.165, rudder −0.30, the swaps 1.48 / 0.85 / 0.89 at
+    # windows of E ≈ 3, elevator 0.234)
+    actuator_z_bounds: tuple[float | None, ...] = (0.25, 0.36, 0.1, 2.3, 1.3, 1.4)
     # the bound_* fields a config or the command line set: a gain's own bounds (for_gain) do
     # not override them
     explicit: frozenset[str] = frozenset()
@@ -105,9 +122,17 @@ class ConsistencyConfig:
                 kw[name] = None
             elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
                 kw[name] = float(v)
-        if not kw:
+        own_z = own.get("actuator_z")
+        zb: tuple[float | None, ...] | None = None
+        if isinstance(own_z, Mapping):
+            zb = tuple(
+                _bound(own_z.get(k), b) for k, b in zip(ACTUATOR_KEYS, self.actuator_z_bounds, strict=True)
+            )
+        if not kw and zb is None:
             return self
         src = "gain file" + (" + config" if self.explicit else "")
+        if zb is not None:
+            kw["actuator_z_bounds"] = zb  # type: ignore[assignment]
         return replace(self, bounds_source=src, **kw)  # type: ignore[arg-type]
 
     def bounds(self) -> dict[str, float | None]:
@@ -117,6 +142,15 @@ class ConsistencyConfig:
             "rates": self.bound_rates,
             "airspeed": self.bound_airspeed,
         }
+
+
+def _bound(v: object, default: float | None) -> float | None:
+    """A gain's bound entry: a positive finite number, or None (not judged); else the default."""
+    if v is None:
+        return None
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
+        return float(v)
+    return default
 
 
 @dataclass(frozen=True)
@@ -133,6 +167,8 @@ class ConsistencyState:
     lag1: tuple[float | None, ...]
     status: str
     reason: str | None = None
+    actuator_z: tuple[float | None, ...] = ()  # per rival map (ACTUATOR_KEYS): z of a decided window
+    actuator_energy: tuple[float, ...] = ()  # per rival map: the window's mean E_h (onboard.actuator_check)
 
     def nis_dict(self) -> dict[str, float | None]:
         return dict(zip(GROUP_NAMES, self.nis, strict=True))
@@ -141,9 +177,14 @@ class ConsistencyState:
 class ConsistencyMonitor:
     """The windowed NIS of one filter's innovations and the verdict (module docstring)."""
 
-    def __init__(self, model: InnovationModel | None, n_y: int, rate_hz: float,
-                 cfg: ConsistencyConfig, q_m: float) -> None:  # fmt: skip
+    def __init__(self, model: InnovationModel | None, n_y: int, rate_hz: float, cfg: ConsistencyConfig,
+                 q_m: float, actuators: ActuatorCheck | None = None) -> None:  # fmt: skip
         self.cfg = cfg
+        act = actuators if cfg.actuator_check and actuators is not None and actuators.available else None
+        self._act = act
+        self._n_act = act.n if act is not None else 0
+        self._act_names = act.names if act is not None else []
+        self.max_actuator_z: list[float | None] = [None] * self._n_act
         self.available = cfg.enabled  # (and, at a step, an error model: start_segment's)
         self._model = model
         self.had_model = model is not None
@@ -157,13 +198,16 @@ class ConsistencyMonitor:
         self._n_min = max(1, round(cfg.min_window_s * rate_hz))
         self._skip = cfg.skip_s
         ng = len(GROUPS)
-        self._buf = np.zeros((self._n_win, 3 * ng))  # per step: q_g, e_k·e_{k−1}, e_k² of each group
-        self._sum = np.zeros(3 * ng)
+        # per step: q_g, e_k·e_{k−1}, e_k² of each group; D_h, E_h of each rival actuator map
+        self._width = 3 * ng + 2 * self._n_act
+        self._buf = np.zeros((self._n_win, self._width))
+        self._sum = np.zeros(self._width)
         self._count = 0  # steps in the window
         self._pos = 0
         self._since_exact = 0
         self._k = 0  # steps since S⁻¹ was made
         self._w: Array | None = None
+        self._wj: Array | None = None  # W of the judged groups only (the actuator tests')
         self._sd: Array | None = None
         self._lag_model: list[float | None] = [None] * ng
         self._prev_e: list[float] | None = None
@@ -178,6 +222,7 @@ class ConsistencyMonitor:
         self.max_nis: list[float | None] = [None] * ng
         self.max_ratio: float | None = None
         self.trips: dict[str, int] = {}
+        self._reason = ""
         self._state = self._make_state(None)
 
     # -- events --------------------------------------------------------------------------
@@ -187,6 +232,8 @@ class ConsistencyMonitor:
         not used, and the lag products do not span the segments."""
         self._t0 = t_s
         self._prev_e = None
+        if self._act is not None:
+            self._act.reset()
         if model is not self._model:
             self._model = model
             self._w = None
@@ -200,16 +247,20 @@ class ConsistencyMonitor:
         self._count = self._pos = 0
         self._prev_e = None
         self._t0 = None
+        if self._act is not None:
+            self._act.reset()
         self.mismatch = False
         self._state = self._make_state(None)
 
     # -- steps ---------------------------------------------------------------------------
-    def update(self, t_s: float, nu: Array | None, sigma_w2: float) -> ConsistencyState:
+    def update(
+        self, t_s: float, nu: Array | None, sigma_w2: float, du: Array | None = None
+    ) -> ConsistencyState:
         """The filter step at boot time ``t_s`` had innovation ``nu`` (None: the monitored
-        filter did not step); the state the row carries."""
-        if nu is None or self._model is None or self._t0 is None or t_s - self._t0 < self._skip:
+        filter did not step) and inputs ``du`` (the rival actuator maps step on them); the
+        state the row carries."""
+        if nu is None or self._model is None or self._t0 is None:
             return self._state
-        self.checked_steps += 1
         if self._w is None or self._k >= self.cfg.update_every_steps:
             self._weights(sigma_w2)
         self._k += 1
@@ -217,12 +268,22 @@ class ConsistencyMonitor:
         assert w is not None and sd is not None
         if not math.isfinite(float(nu.sum())):
             return self._state
+        act_d: list[float] = []
+        act_e: list[float] = []
+        if self._act is not None and du is not None and math.isfinite(float(du.sum())):
+            assert self._wj is not None
+            act_d, act_e = self._act.step(nu, self._wj, du)
+        if t_s - self._t0 < self._skip:
+            return self._state
+        self.checked_steps += 1
         q = ((w @ nu) * nu).tolist()
         e = (nu / sd).tolist()
         prev = self._prev_e
         self._prev_e = e
         ng = len(GROUPS)
         row = [0.0] * (3 * ng)
+        if self._n_act:
+            row += act_d + act_e if act_d else [0.0] * (2 * self._n_act)
         for j, a, b in self._slices:
             row[j] = sum(q[a:b]) / (b - a)
             if prev is not None:
@@ -241,11 +302,15 @@ class ConsistencyMonitor:
         lag = m.lag1_covariance(sigma_w2, self._q_m)
         n = s.shape[0]
         w = np.zeros((n, n))
+        wj = np.zeros((n, n))
         for j in self._active:
             idx = self._groups[j][1]
             w[np.ix_(idx, idx)] = np.linalg.inv(s[np.ix_(idx, idx)])
+            if self._bounds[j] is not None:
+                wj[np.ix_(idx, idx)] = w[np.ix_(idx, idx)]
             self._lag_model[j] = float(np.mean(np.diag(lag)[idx] / np.diag(s)[idx]))
         self._w = w
+        self._wj = wj
         self._sd = np.sqrt(np.diag(s))
         self._k = 0
 
@@ -282,7 +347,35 @@ class ConsistencyMonitor:
             r = float(self._sum[j]) / c / b
             if best is None or r > best:
                 best, which = r, self._groups[j][0]
+        zbs = self.cfg.actuator_z_bounds
+        for h, z in enumerate(self._actuator_z()):
+            zb = zbs[h] if h < len(zbs) else None
+            if z is not None and zb is not None and zb > 0:
+                r = z / zb
+                if best is None or r > best:
+                    best, which = r, f"actuators: {self._act_names[h]}"
         return best, which
+
+    def _actuator_energy(self) -> list[float]:
+        """Each rival's mean E_h over the window."""
+        c, k = self._count, self._n_act
+        base = 3 * len(GROUPS) + k
+        return [float(self._sum[base + h]) / c if c else 0.0 for h in range(k)]
+
+    def _actuator_z(self) -> list[float | None]:
+        """z_h = ΣD_h / ΣE_h of each rival over the window, where the window decides it (a full
+        window, its mean E_h at least actuator_min_energy: onboard.actuator_check); None where
+        not. (Shorter windows were not reliable on the training flights: a 5 s window of a
+        matched flight reached z 0.24 on the elevator, full windows stayed below 0.)"""
+        c, k = self._count, self._n_act
+        if c < self._n_win or not k:
+            return [None] * k
+        base = 3 * len(GROUPS)
+        out: list[float | None] = []
+        for h in range(k):
+            e = float(self._sum[base + k + h])
+            out.append(float(self._sum[base + h]) / e if e / c >= self.cfg.actuator_min_energy else None)
+        return out
 
     def _make_state(self, verdict: tuple[float | None, str | None] | None) -> ConsistencyState:
         c = self._count
@@ -300,8 +393,15 @@ class ConsistencyMonitor:
                 lag[j] = float(self._sum[ng + j] / den) if den > 0 else None
         window = c * self._period
         checked = self.checked_steps * self._period
+        az = tuple(self._actuator_z()) if self._n_act else ()
+        ae = tuple(self._actuator_energy()) if self._n_act else ()
+        nt, lt = tuple(nis), tuple(lag)
         if verdict is None or verdict[0] is None:
-            return ConsistencyState(tuple(nis), None, window, checked, tuple(lag), "checking")
+            return ConsistencyState(nt, None, window, checked, lt, "checking", None, az, ae)
+        for h, z in enumerate(az):
+            mz = self.max_actuator_z[h]
+            if z is not None and (mz is None or z > mz):
+                self.max_actuator_z[h] = z
         ratio, which = verdict
         assert ratio is not None and which is not None
         if self.max_ratio is None or ratio > self.max_ratio:
@@ -310,17 +410,26 @@ class ConsistencyMonitor:
             if not self.mismatch:
                 self.trips[which] = self.trips.get(which, 0) + 1
             self.mismatch = True
+            self._reason = self._reason_of(which, nis, az)
         elif ratio < self.cfg.clear_ratio:
             self.mismatch = False
         if not self.mismatch:
-            return ConsistencyState(tuple(nis), ratio, window, checked, tuple(lag), "consistent")
+            return ConsistencyState(nt, ratio, window, checked, lt, "consistent", None, az, ae)
         self.mismatch_steps += 1
         if self.first_mismatch_checked_s is None:
             self.first_mismatch_checked_s = checked
+        return ConsistencyState(nt, ratio, window, checked, lt, "mismatch", self._reason, az, ae)
+
+    def _reason_of(self, which: str, nis: list[float | None], az: tuple[float | None, ...]) -> str:
+        """The reason a mismatch row carries (the window that tripped it, held while latched)."""
+        if which.startswith("actuators: "):
+            name = which[len("actuators: ") :]
+            h = self._act_names.index(name)
+            z, zb = az[h], self.cfg.actuator_z_bounds[h]
+            better = f"{name} fits the motion better"
+            return f"model mismatch: actuators, {better} (z {z:.2f} against bound {zb:g})"
         j = GROUP_NAMES.index(which)
-        b = self._bounds[j]
-        reason = f"model mismatch: {which}, NIS {nis[j]:.1f} against bound {b:g}"
-        return ConsistencyState(tuple(nis), ratio, window, checked, tuple(lag), "mismatch", reason)
+        return f"model mismatch: {which}, NIS {nis[j]:.1f} against bound {self._bounds[j]:g}"
 
     # -- the run's summary ----------------------------------------------------------------
     def _bounds_source(self) -> str:
@@ -354,6 +463,12 @@ class ConsistencyMonitor:
             "bounds": self.cfg.bounds(),
             "bounds_source": self._bounds_source(),
             "lag1_model": dict(zip(GROUP_NAMES, self._lag_model, strict=True)),
+            "actuator_max_z": dict(zip(ACTUATOR_KEYS, self.max_actuator_z, strict=True))
+            if self._n_act
+            else None,
+            "actuator_z_bounds": dict(zip(ACTUATOR_KEYS, self.cfg.actuator_z_bounds, strict=True))
+            if self._n_act
+            else None,
             "trips": dict(self.trips),
         }
         if verdict == "model mismatch":
@@ -370,21 +485,14 @@ def summary_line(section: Mapping[str, object]) -> str:
     """The one line a replay's text summary gives the verdict."""
     v = section.get("verdict")
     if v != "model mismatch":
-        return (
-            f"model consistency: {v} (gain {section.get('gain')}, {_fmt_s(section.get('checked_s'))} checked)"
-        )
+        checked = _fmt_s(section.get("checked_s"))
+        return f"model consistency: {v} (gain {section.get('gain')}, {checked} checked)"
     first = section.get("first_mismatch_checked_s")
-    nis = section.get("max_nis")
-    bounds = section.get("bounds")
-    worst = ""
-    if isinstance(nis, dict) and isinstance(bounds, dict):
-        ratios = {g: nis[g] / b for g, b in bounds.items() if b and nis.get(g) is not None}
-        if ratios:
-            g = max(ratios, key=lambda k: ratios[k])
-            worst = f"; worst {g}: NIS {nis[g]:.1f} against bound {bounds[g]:g}"
+    trips = section.get("trips")
+    what = ", ".join(f"{k} ×{n}" for k, n in trips.items()) if isinstance(trips, dict) and trips else "?"
     return (
-        f"model mismatch after {_fmt_s(first)} of straight flight, {_fmt_s(section.get('mismatch_s'))} "
-        f"of rows invalid{worst}; {section.get('suggestion', '')}"
+        f"model mismatch after {_fmt_s(first)} of straight flight ({what}), "
+        f"{_fmt_s(section.get('mismatch_s'))} of rows invalid; {section.get('suggestion', '')}"
     )
 
 

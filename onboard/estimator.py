@@ -35,12 +35,13 @@ an optimisation of it for a tlog replay's clean stretches (the same rows and sta
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 from typing import TypeVar
 
 import numpy as np
 
+from onboard.actuator_check import ActuatorCheck
 from onboard.alignment import StreamAlignment
 from onboard.consistency import ConsistencyMonitor
 from onboard.error_cov import ErrorCovariance
@@ -58,7 +59,7 @@ from onboard.fastpath.columns import ColumnBatch
 from onboard.fastpath.feed import ColumnView, Deferred, feed_columns
 from onboard.filter import FilterPair, WindFilter
 from onboard.frames import Segment, start_segment
-from onboard.gain_file import GainFile
+from onboard.gain_file import GainFile, measured_state_indices
 from onboard.gating import AirspeedCheck, ValidityGate
 from onboard.measurement import MeasurementBuilder
 from onboard.records import (
@@ -149,8 +150,10 @@ class Estimator:
                                               ucfg.noise.airspeed_mps)  # fmt: skip
         self._limit = ucfg.converged_sigma_h_mps
         ccfg = cfg.consistency.for_gain(gain.extra)  # the innovations' check (issue #18)
+        sel = measured_state_indices(gain)
+        act = ActuatorCheck(gain, sel) if sel is not None and ccfg.actuator_check else None
         self.consistency = ConsistencyMonitor(None, gain.n_y, gain.meta.rate_hz, ccfg,
-                                              ucfg.mean_wind_walk_m2ps3)  # fmt: skip
+                                              ucfg.mean_wind_walk_m2ps3, act)  # fmt: skip
         self._zeta_fresh = True  # the filters' wind states are zero (start, or a restart)
         self._seed_pending = False
         self._seed_va = True  # the segment's first sample has a good airspeed
@@ -386,7 +389,7 @@ class Estimator:
                 mark_airspeed(row, self._air_status, src)
             if attach_uncertainty(row, unc, src):
                 self.counters.note_converging()
-            self._check(row, t, self.filter.innovation if self._va_step else None, unc)
+            self._check(row, t, self.filter.innovation if self._va_step else None, unc, du)
             return row
         # w_NED = R_z(psi_s) w_T and R Sigma R^T, the rotation folded into the filter's output rows
         wind, cov = self.filter.step_ned(du, dy)
@@ -398,14 +401,16 @@ class Estimator:
         )
         if attach_uncertainty(row, unc, 0):
             self.counters.note_converging()
-        self._check(row, t, self.filter.innovation, unc)
+        self._check(row, t, self.filter.innovation, unc, du)
         return row
 
-    def _check(self, row: EstimateRow, t: float, nu: np.ndarray | None, unc: StepUncertainty) -> None:
+    def _check(self, row: EstimateRow, t: float, nu: np.ndarray | None, unc: StepUncertainty,
+               du: Sequence[float] | np.ndarray) -> None:  # fmt: skip
         """The consistency monitor's step (onboard.consistency) and the row's verdict."""
         c = self.consistency
         if c.available:
-            attach_consistency(row, c.update(t, nu, unc.var_vert_m2ps2), c.cfg.invalidate, self.counters)
+            st = c.update(t, nu, unc.var_vert_m2ps2, np.asarray(du, dtype=np.float64))
+            attach_consistency(row, st, c.cfg.invalidate, self.counters)
 
     def _measure(self, t: float) -> EstimateRow | Measured:
         """A step up to the filter: its invalid row (ValidityGate's reasons and the samples'

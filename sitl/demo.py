@@ -109,6 +109,13 @@ def run_demo(args: argparse.Namespace) -> int:
         + " m/s; from parameter uncertainty alone (>= 20 s rows) "
         + ", ".join(f"{v:.3f}" for v in sc.mean_sigma_ned_mps) + " m/s"
     )
+    con = summary.get("estimator", {}).get("consistency")
+    if isinstance(con, dict):  # (issue #18: does the gain fit the aircraft?)
+        nis = con.get("max_nis") or {}
+        print(f"demo: model consistency: {con.get('verdict')}; largest 20 s windowed NIS per dimension: "
+              + ", ".join(f"{g} {v:.1f}" for g, v in nis.items() if v is not None)
+              + " (bounds: " + ", ".join(f"{g} {b:g}" for g, b in (con.get("bounds") or {}).items() if b)
+              + ")")  # fmt: skip
     if rates:
         # Counts over the flight's simulated duration: the autopilot's clock, not the wall
         # clock (the demo runs faster than real time).

@@ -77,7 +77,8 @@ class Estimator(Protocol):
     def _measure(self, t: float) -> EstimateRow | Measured: ...
 
     def _check(
-        self, row: EstimateRow, t: float, nu: NDArray[np.float64] | None, unc: StepUncertainty
+        self, row: EstimateRow, t: float, nu: NDArray[np.float64] | None, unc: StepUncertainty,
+        du: NDArray[np.float64],
     ) -> None: ...
 
 #: feed_columns runs its deferred filter steps (and hands their rows over) this often at most
@@ -204,8 +205,9 @@ class Deferred:
             for row, u in zip(rows, self.unc, strict=True):
                 if attach_uncertainty(row, u, 0):
                     est.counters.note_converging()
-        for row, t, nu, u in zip(rows, self.times, nus, self.unc, strict=True):
-            est._check(row, t, nu, u)  # (the consistency monitor's steps, in order)
+        n_u = est.filter.gain.n_u
+        for row, t, nu, u, du in zip(rows, self.times, nus, self.unc, uy[:, :n_u], strict=True):
+            est._check(row, t, nu, u, du)  # (the consistency monitor's steps, in order)
         self.done += rows
         self._clear()
 

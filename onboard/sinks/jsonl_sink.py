@@ -34,7 +34,11 @@ squared per dimension of each group, ``null`` for a group not measured or an emp
 ``nis_ratio`` (the largest nis / bound of the judged groups: a mismatch above 1; ``null`` while
 checking), ``nis_window_s`` (s of filter steps in the window), ``checked_s`` (s of filter steps
 checked since the start), ``nis_lag1`` (per group, the standardised innovations' lag-1
-correlation over the window) and ``consistency`` ("checking", "consistent", "mismatch"). Rows
+correlation over the window), ``actuator_z`` and ``actuator_energy`` ({"aileron_sign",
+"elevator_sign", "rudder_sign", "swap_aileron_rudder", "swap_aileron_elevator",
+"swap_elevator_rudder"}: each rival actuator map's z, ``null`` where the window does not decide
+it, and its mean energy E: onboard.actuator_check; absent when the check does not run) and
+``consistency`` ("checking", "consistent", "mismatch"). Rows
 without a filter step (turns, stale streams) and lines of versions 1–3 read back with
 ``consistency`` None.
 
@@ -55,7 +59,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from onboard.consistency import GROUP_NAMES, ConsistencyState
+from onboard.consistency import ACTUATOR_KEYS, GROUP_NAMES, ConsistencyState
 from onboard.rows import EstimateRow
 from onboard.sinks.base import LineOutput
 
@@ -101,6 +105,9 @@ def row_to_json_dict(row: EstimateRow) -> dict[str, Any]:
         d["nis_window_s"] = c.window_s
         d["checked_s"] = c.checked_s
         d["nis_lag1"] = {g: _num(x) for g, x in zip(GROUP_NAMES, c.lag1, strict=True)}
+        if c.actuator_z:
+            d["actuator_z"] = {k: _num(x) for k, x in zip(ACTUATOR_KEYS, c.actuator_z, strict=True)}
+            d["actuator_energy"] = {k: _num(x) for k, x in zip(ACTUATOR_KEYS, c.actuator_energy, strict=True)}
         d["consistency"] = c.status
     return d
 
@@ -116,10 +123,13 @@ def _consistency(d: dict[str, Any]) -> ConsistencyState | None:
         return None if x is None else float(x)
 
     reason = d["reason"] if status == "mismatch" and d["reason"].startswith("model mismatch") else None
+    az, ae = d.get("actuator_z"), d.get("actuator_energy")
     return ConsistencyState(
         nis=tuple(opt(nis.get(g)) for g in GROUP_NAMES), ratio=opt(d.get("nis_ratio")),
         window_s=float(d.get("nis_window_s") or 0.0), checked_s=float(d.get("checked_s") or 0.0),
         lag1=tuple(opt(lag.get(g)) for g in GROUP_NAMES), status=str(status), reason=reason,
+        actuator_z=() if not az else tuple(opt(az.get(k)) for k in ACTUATOR_KEYS),
+        actuator_energy=() if not ae else tuple(float(ae.get(k) or 0.0) for k in ACTUATOR_KEYS),
     )  # fmt: skip
 
 
@@ -158,9 +168,7 @@ class JsonlSink:
     """Writes rows to a path, an open text stream, or stdout (``None`` / ``"-"``); lines
     written whole (:class:`~onboard.sinks.base.LineOutput`)."""
 
-    def __init__(
-        self, dest: str | os.PathLike[str] | TextIO | None = None, *, fsync: bool = False
-    ) -> None:
+    def __init__(self, dest: str | os.PathLike[str] | TextIO | None = None, *, fsync: bool = False) -> None:
         self._out = LineOutput(dest, fsync=fsync)
         self._closed = False
         self.rows_written = 0

@@ -145,7 +145,7 @@ def test_monitor_skips_segment_starts_and_flags_a_bias(nominal_va: GainFile) -> 
     assert summary["first_mismatch_checked_s"] == pytest.approx(cfg.min_window_s, abs=1.0 / rate)
     assert "suggestion" in summary
     line = summary_line(summary)
-    assert line.startswith("model mismatch after 5.0 s of straight flight") and "rates: NIS" in line
+    assert line.startswith("model mismatch after 5.0 s of straight flight (rates ×1)"), line
 
 
 def _wrong_gain(tmp: Path, name: str, **mapping: object) -> Path:
@@ -244,3 +244,50 @@ def test_a_gain_carries_its_own_bounds(nominal_va: GainFile, tmp_path: Path) -> 
     assert est.summary()["consistency"]["bounds_source"] == "gain file + config"  # type: ignore[index]
     est = Estimator(nominal_va, estimator_config(EstimatorSettings(nis_bound_rates=50.0)))
     assert est.summary()["consistency"]["bounds_source"] == "config"  # type: ignore[index]
+
+
+def test_actuator_rivals_closed_form(nominal_va: GainFile) -> None:
+    """The paired statistic of onboard.actuator_check, exactly: with innovations equal to what a
+    rival predicts away (ν = C δ_h, the rival is the truth and noise-free) D_h = +E_h (z = 1);
+    with ν = 0 (the map in use is the truth) D_h = −E_h (z = −1); δ_h follows its recursion
+    δ⁺ = Φ₀ δ + Γ_u0 (M_h − I) Δu (checked against the recursion written out)."""
+    from onboard.actuator_check import ActuatorCheck, hypotheses
+
+    sel = measured_state_indices(nominal_va)
+    assert sel is not None
+    act = ActuatorCheck(nominal_va, sel)
+    assert act.available and act.n == 6
+    bs = nominal_va.meta.block_size
+    rng = np.random.default_rng(3)
+    w = np.diag(rng.uniform(0.5, 2.0, nominal_va.n_y))
+    phi0, gu0 = nominal_va.Phi[:bs, :bs], nominal_va.Gamma_u[:bs]
+    ref = np.zeros((bs, act.n))
+    for _ in range(30):
+        du = rng.standard_normal(4) * 0.01
+        d0, e0 = act.step(np.zeros(nominal_va.n_y), w, du)
+        np.testing.assert_allclose(d0, -np.array(e0), rtol=1e-12, atol=1e-300)
+        ref = phi0 @ ref + np.stack([gu0 @ (m - np.eye(4)) @ du for _, m in hypotheses()], axis=1)
+    np.testing.assert_allclose(act._delta, ref, rtol=1e-10, atol=1e-15)
+    for h in range(act.n):
+        nu = act._delta[sel, h].copy()
+        saved = act._delta.copy()
+        d, e = act.step(nu, w, np.zeros(4))
+        assert e[h] > 0 and d[h] == pytest.approx(e[h], rel=1e-12)
+        act._delta = saved
+
+
+def test_wrong_rudder_sign_is_flagged_by_the_actuator_test(box120_tlog: Path, tmp_path: Path) -> None:
+    """A reversed rudder, which the NIS of a light-turbulence flight does not reach its bound on,
+    is caught by its rival map: the mismatch's reason names it, within 30 s of checked time; the
+    shipped gain's actuator maps all stay below their bounds on the same flight."""
+    summ_ok, _, _ = _replay(box120_tlog, DATA / "mtd_gpc_va.npz", tmp_path)
+    con_ok = summ_ok["estimator"]["consistency"]
+    bounds = con_ok["actuator_z_bounds"]
+    assert all(z is None or z < bounds[k] for k, z in con_ok["actuator_max_z"].items()), con_ok
+    wrong = _wrong_gain(tmp_path, "mtd_wrong_rud", rudder_sign=-1.0)
+    summ, rows, err = _replay(box120_tlog, wrong, tmp_path)
+    con = summ["estimator"]["consistency"]
+    assert con["verdict"] == "model mismatch" and con["first_mismatch_checked_s"] <= 30.0, con
+    assert con["actuator_max_z"]["rudder_sign"] > bounds["rudder_sign"]
+    assert any("rudder sign reversed fits the motion better" in str(r["reason"]) for r in rows)
+    assert "actuators: rudder sign reversed" in err
