@@ -32,6 +32,7 @@ low-passed truth into its along-track and cross-track RMS.
 
     .venv/bin/python bench/e2e_accuracy.py [--seeds 1-5] [--duration 240] [--speed 6] [--jobs 2]
     .venv/bin/python bench/e2e_accuracy.py --engine jsbsim --aircraft Talon
+    .venv/bin/python bench/e2e_accuracy.py --engine jsbsim --gain G_va.npz --onboard-args="--config c.toml"
 """
 
 from __future__ import annotations
@@ -159,7 +160,7 @@ def run_case(seed: int, turbulence: str, a: argparse.Namespace, cutoff_hz: float
     d.mkdir(parents=True, exist_ok=True)
     live, live_json, live_err = d / "live.csv", d / "live.json", d / "live.stderr"
     tlog, truth = d / "flight.tlog", d / "truth.csv"
-    gain = ["--gain", a.gain] if a.gain else []
+    gain = (["--gain", a.gain] if a.gain else []) + a.onboard_extra  # run and replay alike
     with live_err.open("wb") as err:
         proc = subprocess.Popen([PY, "-m", "onboard", "run", "--connect", "udpin:127.0.0.1:0",
                                  "--out", str(live), "--summary-json", str(live_json), *gain],
@@ -285,6 +286,23 @@ def level_summary(results: list[Case]) -> list[str]:
     return lines
 
 
+OWNED_ONBOARD_OPTIONS = ("--gain", "--out", "--summary-json", "--connect")
+
+
+def onboard_extra(text: str, p: argparse.ArgumentParser) -> list[str]:
+    """--onboard-args split (shlex); the bench's own options refused (one line, exit 2)."""
+    import shlex
+
+    try:
+        extra = shlex.split(text)
+    except ValueError as exc:
+        p.error(f"--onboard-args: {exc}")
+    own = [x for x in extra if x.split("=", 1)[0] in OWNED_ONBOARD_OPTIONS]
+    if own:
+        p.error(f"--onboard-args may not set {own[0].split('=', 1)[0]} (the bench's own)")
+    return extra
+
+
 def _default_gain(aircraft: str) -> str:
     """The shipped gain of a JSBSim aircraft: onboard/data/<name>_gpc_va.npz."""
     g = REPO / "onboard" / "data" / f"{aircraft.lower()}_gpc_va.npz"
@@ -315,7 +333,12 @@ def main() -> int:
     p.add_argument("--jobs", type=int, default=2, help="flights at once (each = sitl + onboard)")
     p.add_argument("--score-only", action="store_true",
                    help="do not fly: re-score the outputs already in --out-dir")
+    p.add_argument("--onboard-args", default="", metavar="ARGS",
+                   help="extra arguments for both `python -m onboard run` and `replay`, one shell-quoted "
+                        "string (write it with '=': --onboard-args=\"--config c.toml\"); not --gain (use "
+                        "--gain), --out, --summary-json, --connect (the bench's own)")  # fmt: skip
     a = p.parse_args()
+    a.onboard_extra = onboard_extra(a.onboard_args, p)
     if a.engine == "windgpc" and a.aircraft is not None:
         p.error("--aircraft needs --engine jsbsim")
     if a.engine == "jsbsim":
@@ -328,7 +351,8 @@ def main() -> int:
     model = ("params sampled (MTD)" if a.engine == "windgpc" else
              f"JSBSim {a.aircraft} ({a.turbulence_model} turbulence)")  # fmt: skip
     gain_name = a.gain or "the shipped MTD gain"
-    print(f"e2e: {len(cases)} flights of {a.duration:g} s, passes, {model}, gain {gain_name}, "
+    extra = f" (onboard {' '.join(a.onboard_extra)})" if a.onboard_extra else ""
+    print(f"e2e: {len(cases)} flights of {a.duration:g} s, passes, {model}, gain {gain_name}{extra}, "
           f"wind {a.wind} m/s NED, "
           f"truth low-pass = gain cutoff {cutoff:g} Hz, sitl paced at {a.speed:g}x, jobs {a.jobs}",
           flush=True)

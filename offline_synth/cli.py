@@ -73,7 +73,8 @@ sitl's JSBSim engine writes.
 
 Example:
   python -m offline_synth airframe --from-jsbsim Rascal110 --out rascal110.toml
-  python -m offline_synth synth --airframe rascal110.toml --airspeed --out rascal110_gpc_va.npz
+  python -m offline_synth synth --airframe rascal110.toml --airspeed --rate-noise 0.05 \
+      --out rascal110_gpc_va.npz
 """
 
 
@@ -190,6 +191,11 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         "--airspeed-noise", type=float, default=0.3, metavar="M_S",
         help="noise weight of the airspeed measurement in m/s (default 0.3)",
+    )
+    p.add_argument(
+        "--rate-noise", type=float, default=None, metavar="RAD_S",
+        help="noise weight of the body-rate measurements in rad/s (default 0.005, the MTD's; 0.05 "
+        "for the JSBSim aircraft, whose rates carry rotational turbulence and surface hysteresis)",
     )  # fmt: skip
     p.add_argument("--airframe", metavar="FILE", help="airframe TOML (default: built-in MTD)")
     p.add_argument("--out", required=True, metavar="FILE", help="gain file to write (.npz)")
@@ -225,6 +231,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         aug = dataclasses.replace(aug, lowpass_cutoff_hz=args.cutoff)
     if args.airspeed:
         aug = dataclasses.replace(aug, measure_airspeed=True, noise_airspeed_mps=args.airspeed_noise)
+    if args.rate_noise is not None:
+        aug = dataclasses.replace(aug, noise_rate_radps=args.rate_noise)
     base = dict(
         order=args.order,
         family=args.family,

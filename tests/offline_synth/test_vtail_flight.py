@@ -96,13 +96,18 @@ def test_v_tail_rows_are_the_mtd_rows(flights) -> None:  # type: ignore[no-untyp
     """The replays: valid at the same steps; the winds within 0.05 m/s of each other (the
     quantization of the previous test is all that differs; measured 0.0077 m/s), while
     the MTD gain reading the V-tail's outputs (its elevator and rudder wires now carry the
-    mix) is off by more than 0.3 m/s (measured 0.72 m/s): the map is what makes them equal."""
+    mix) is off by more than 0.3 m/s (measured 0.72 m/s): the map is what makes them equal; and
+    the model-consistency check calls that wiring a mismatch (and the right ones not)."""
     (t_mtd, g_mtd), (t_vt, g_vt) = flights["mtd"], flights["vtail"]
     a, b, wrong = _replay(t_mtd, g_mtd), _replay(t_vt, g_vt), _replay(t_vt, g_mtd)
     assert [r.valid for r in a] == [r.valid for r in b] and sum(r.valid for r in a) > 500
 
-    def wind(rows: list[EstimateRow]) -> np.ndarray:
-        return np.array([r.wind_ned_mps[:2] for r in rows if r.valid])
+    def wind(rows: list[EstimateRow], like: list[EstimateRow]) -> np.ndarray:
+        # the filter's wind at the steps valid in ``like`` (a "model mismatch" row keeps it)
+        return np.array([r.wind_ned_mps[:2] for r, v in zip(rows, like, strict=True) if v.valid])
 
-    assert np.abs(wind(a) - wind(b)).max() < 0.05
-    assert np.abs(wind(a) - wind(wrong)).max() > 0.3
+    assert np.abs(wind(a, a) - wind(b, a)).max() < 0.05
+    assert np.abs(wind(a, a) - wind(wrong, a)).max() > 0.3
+    # and the wrong wiring does not go unnoticed (issue #18): its rows become "model mismatch"
+    assert not any(r.reason.startswith("model mismatch") for r in a + b)
+    assert any(r.reason.startswith("model mismatch") for r in wrong)
