@@ -85,6 +85,25 @@ class ActuatorCheck:
         """A segment starts: the rivals start where the running filter is (δ_h = 0)."""
         self._delta.fill(0.0)
 
+    def run(self, nu: Array, w: Array, du: Array, ok: NDArray[np.bool_]) -> tuple[Array, Array]:
+        """:meth:`step` of k steps at once: ν (k, n_y), Δu (k, 4) (a step whose ``ok`` is False
+        drives the rivals with Δu = 0); D_h and E_h of each step, (k, K) each."""
+        k = nu.shape[0]
+        assert self._b is not None
+        forcing = (np.where(ok[:, None], du, 0.0) @ self._b.T).reshape(k, self._k, -1).transpose(0, 2, 1)
+        deltas = np.empty((k + 1, *self._delta.shape))
+        deltas[0] = self._delta
+        phi = self._phi
+        for i in range(k):
+            np.matmul(phi, deltas[i], out=deltas[i + 1])
+            deltas[i + 1] += forcing[i]
+        self._delta = deltas[k].copy()
+        cd = deltas[:k, self._sel, :]
+        wcd = np.einsum("ij,njk->nik", w, cd)
+        e = np.einsum("nik,nik->nk", cd, wcd)
+        d = 2.0 * np.einsum("ni,nik->nk", nu, wcd) - e
+        return d, e
+
     def step(self, nu: Array, w: Array, du: Array) -> tuple[list[float], list[float]]:
         """D_h and E_h of this step (ν before the step, W, the step's Δu), then δ_h⁺."""
         cd = self._delta[self._sel]  # C δ_h, (n_y, K)

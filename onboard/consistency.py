@@ -31,6 +31,11 @@ A wrong actuator sign or channel order can hide from the NIS (the wind states ab
 rival maps of onboard.actuator_check are tested against the map in use, pairwise, and a rival
 that explains the motion better than it (z above its bound) is a mismatch too.
 
+The statistics are summed in chunks of ``update_every_steps`` (25 steps, 0.5 s at 50 Hz): a
+step stores its innovation, a chunk's steps are taken at once (vectorised), and the state a row
+carries (the windowed NIS, the verdict) is the last chunk's; the window is the ring of the last
+⌈window_s · rate / 25⌉ chunks with a used step.
+
 Whiteness: the lag-1 correlation of the standardised innovations e = ν / √diag S over the
 window, per group, Σ e_k·e_{k−1} / Σ e_k², beside the model's own (Σ Λ_ii / S_ii / m_g): reported,
 not judged (the bench shows why: the autopilot closes the loop through the same states).
@@ -90,7 +95,7 @@ class ConsistencyConfig:
     bound_attitude: float | None = 6.0
     bound_rates: float | None = 42.0
     bound_airspeed: float | None = 5.0
-    update_every_steps: int = 25  # S⁻¹ at the turbulence estimate of every N-th step
+    update_every_steps: int = 25  # the chunk: steps summed at once, the state made anew, S⁻¹ checked
     # the paired tests of the actuator map (onboard.actuator_check)
     actuator_check: bool = True
     actuator_min_energy: float = 3.0
@@ -190,6 +195,7 @@ class ConsistencyMonitor:
         self.had_model = model is not None
         self._q_m = q_m
         self._period = 1.0 / rate_hz
+        self._n_y = n_y
         self._groups = [(name, [i for i in idx if i < n_y]) for name, idx in GROUPS]
         self._active = [j for j, (_, idx) in enumerate(self._groups) if idx]
         bounds = cfg.bounds()
@@ -198,22 +204,35 @@ class ConsistencyMonitor:
         self._n_min = max(1, round(cfg.min_window_s * rate_hz))
         self._skip = cfg.skip_s
         ng = len(GROUPS)
-        # per step: q_g, e_k·e_{k−1}, e_k² of each group; D_h, E_h of each rival actuator map
+        # The steps are taken in chunks of N (update_every_steps): a step stores its ν and Δu;
+        # every N steps (and at a segment's start, a restart, the summary) the chunk's sums go
+        # into a ring of the window's chunks, and the state the rows carry is made anew (a row
+        # carries the state of the last chunk: the verdict moves every N steps, 0.5 s at 50 Hz).
+        # Chunk sums: q_g, e_k·e_{k−1}, e_k² of each group; D_h, E_h of each rival map.
+        n_chunk = self._chunk = max(1, int(cfg.update_every_steps))
         self._width = 3 * ng + 2 * self._n_act
-        self._buf = np.zeros((self._n_win, self._width))
-        self._sum = np.zeros(self._width)
-        self._count = 0  # steps in the window
+        self._n_ring = max(1, -(-self._n_win // n_chunk))
+        self._ring = np.zeros((self._n_ring, self._width))
+        self._ring_n = np.zeros(self._n_ring)
         self._pos = 0
-        self._since_exact = 0
-        self._k = 0  # steps since S⁻¹ was made
+        self._sum = np.zeros(self._width)
+        self._count = 0  # used steps in the window
+        self._chunks = 0  # chunks in the ring since the last restart
+        self._nu = np.zeros((n_chunk, n_y))
+        self._du = np.zeros((n_chunk, 4))
+        self._use = np.zeros(n_chunk, dtype=bool)
+        self._has_du = np.zeros(n_chunk, dtype=bool)
+        self._nb = 0  # steps in the chunk
+        self._sw2 = 0.0
         self._w: Array | None = None
+        self._w_at: float | None = None  # the σ_w² W was made at
         self._wj: Array | None = None  # W of the judged groups only (the actuator tests')
         self._sd: Array | None = None
         self._lag_model: list[float | None] = [None] * ng
-        self._prev_e: list[float] | None = None
-        # contiguous groups of the measurement vector: (group, first, end)
-        self._slices = [(j, idx[0], idx[-1] + 1) for j, (_, idx) in enumerate(self._groups) if idx]
-        assert all(list(self._groups[j][1]) == list(range(a, b)) for j, a, b in self._slices)
+        self._prev_e: Array | None = None  # the standardised innovation of the last used step
+        self._starts = np.array([idx[0] for _, idx in self._groups if idx], dtype=np.intp)
+        self._dims = np.array([len(idx) for _, idx in self._groups if idx], dtype=np.float64)
+        self._cols = np.array(self._active, dtype=np.intp)
         self._t0: float | None = None
         self.mismatch = False
         self.checked_steps = 0
@@ -228,8 +247,9 @@ class ConsistencyMonitor:
     # -- events --------------------------------------------------------------------------
     def start_segment(self, t_s: float, model: InnovationModel | None) -> None:
         """A segment starts at boot time ``t_s`` with this error model's innovations (the
-        altitude's; None: none for this gain, e.g. too many states): its first ``skip_s`` are
-        not used, and the lag products do not span the segments."""
+        altitude's; None: none for this gain, e.g. too many states): the last one's steps are
+        taken, its first ``skip_s`` are not used, and the lag products do not span the segments."""
+        self._flush()
         self._t0 = t_s
         self._prev_e = None
         if self._act is not None:
@@ -242,9 +262,11 @@ class ConsistencyMonitor:
     def restart(self) -> None:
         """The filter restarted (a reboot): the window empties (the verdict so far is kept in
         the run's summary)."""
-        self._buf.fill(0.0)
+        self._nb = 0
+        self._ring.fill(0.0)
+        self._ring_n.fill(0.0)
         self._sum.fill(0.0)
-        self._count = self._pos = 0
+        self._count = self._pos = self._chunks = 0
         self._prev_e = None
         self._t0 = None
         if self._act is not None:
@@ -258,80 +280,108 @@ class ConsistencyMonitor:
     ) -> ConsistencyState:
         """The filter step at boot time ``t_s`` had innovation ``nu`` (None: the monitored
         filter did not step) and inputs ``du`` (the rival actuator maps step on them); the
-        state the row carries."""
+        state the row carries (the last chunk's)."""
+        # (ν and Δu are finite: the estimator steps the filter on finite inputs only, from a
+        # finite state)
         if nu is None or self._model is None or self._t0 is None:
             return self._state
-        if self._w is None or self._k >= self.cfg.update_every_steps:
-            self._weights(sigma_w2)
-        self._k += 1
-        w, sd = self._w, self._sd
-        assert w is not None and sd is not None
-        if not math.isfinite(float(nu.sum())):
-            return self._state
-        act_d: list[float] = []
-        act_e: list[float] = []
-        if self._act is not None and du is not None and math.isfinite(float(du.sum())):
-            assert self._wj is not None
-            act_d, act_e = self._act.step(nu, self._wj, du)
-        if t_s - self._t0 < self._skip:
-            return self._state
-        self.checked_steps += 1
-        q = ((w @ nu) * nu).tolist()
-        e = (nu / sd).tolist()
-        prev = self._prev_e
-        self._prev_e = e
-        ng = len(GROUPS)
-        row = [0.0] * (3 * ng)
-        if self._n_act:
-            row += act_d + act_e if act_d else [0.0] * (2 * self._n_act)
-        for j, a, b in self._slices:
-            row[j] = sum(q[a:b]) / (b - a)
-            if prev is not None:
-                ea = e[a:b]
-                row[ng + j] = sum(x * y for x, y in zip(ea, prev[a:b], strict=True))
-                row[2 * ng + j] = sum(x * x for x in ea)
-        self._push(row)
-        self._state = self._make_state(self._verdict())
+        i = self._nb
+        self._nu[i] = nu
+        ok_du = du is not None
+        self._has_du[i] = ok_du
+        if ok_du:
+            self._du[i] = du
+        use = t_s - self._t0 >= self._skip
+        self._use[i] = use
+        if use:
+            self.checked_steps += 1
+        self._sw2 = sigma_w2
+        self._nb = i + 1
+        if self._nb == self._chunk:
+            self._flush()
         return self._state
 
+    def _flush(self) -> None:
+        """The chunk's steps: their NIS, lag products and the rivals' D_h, E_h (vectorised;
+        the rivals' recursion step by step), summed into the ring; the new state."""
+        n = self._nb
+        if not n:
+            return
+        self._nb = 0
+        if self._model is None:
+            return
+        self._weights(self._sw2)
+        w, sd = self._w, self._sd
+        assert w is not None and sd is not None
+        nu = self._nu[:n]
+        use = self._use[:n]
+        row = np.zeros(self._width)
+        ng = len(GROUPS)
+        cols = self._cols
+        if self._act is not None:
+            assert self._wj is not None
+            d, e = self._act.run(nu, self._wj, self._du[:n], self._has_du[:n])
+            row[3 * ng : 3 * ng + self._n_act] = d[use].sum(axis=0)
+            row[3 * ng + self._n_act :] = e[use].sum(axis=0)
+        used = int(use.sum())
+        if used:
+            nu_u = nu[use]
+            q = (nu_u @ w) * nu_u  # ν_kᵀ W ν_k per component (W block diagonal, symmetric)
+            row[cols] = np.add.reduceat(q, self._starts, axis=1).sum(axis=0) / self._dims
+            es = nu / sd
+            prev = np.vstack(
+                [self._prev_e if self._prev_e is not None else np.full(self._n_y, np.nan), es[:-1]]
+            )
+            prev_use = np.concatenate([[self._prev_e is not None], use[:-1]])
+            pair = use & prev_use  # lag products of consecutive used steps only
+            if pair.any():
+                prod = np.add.reduceat(es[pair] * prev[pair], self._starts, axis=1).sum(axis=0)
+                sq = np.add.reduceat(es[pair] * es[pair], self._starts, axis=1).sum(axis=0)
+                row[ng + cols] = prod
+                row[2 * ng + cols] = sq
+            self._push(row, used)
+        last_used = np.flatnonzero(use)
+        if last_used.size and last_used[-1] == n - 1:
+            self._prev_e = (nu[-1] / sd).copy()
+        elif n:
+            self._prev_e = None if not use[-1] else self._prev_e
+        self._state = self._make_state(self._verdict())
+
     def _weights(self, sigma_w2: float) -> None:
-        """S⁻¹ of each group (block diagonal) and √diag S at this turbulence estimate."""
+        """S⁻¹ of each group (block diagonal) and √diag S at this turbulence estimate; kept while
+        σ_w² stays within 1 % (of itself, or 1e-4 m²/s²) of the one they were made at."""
         m = self._model
         assert m is not None
+        made = self._w_at
+        if self._w is not None and made is not None and abs(sigma_w2 - made) <= max(0.01 * made, 1e-4):
+            return
+        self._w_at = sigma_w2
         s = m.covariance(sigma_w2, self._q_m)
-        lag = m.lag1_covariance(sigma_w2, self._q_m)
+        lag_d = np.diag(m.lag1_covariance(sigma_w2, self._q_m))
+        s_d = np.diag(s)
         n = s.shape[0]
         w = np.zeros((n, n))
         wj = np.zeros((n, n))
         for j in self._active:
             idx = self._groups[j][1]
-            w[np.ix_(idx, idx)] = np.linalg.inv(s[np.ix_(idx, idx)])
+            a, b = idx[0], idx[-1] + 1  # (the groups are contiguous)
+            w[a:b, a:b] = np.linalg.inv(s[a:b, a:b])
             if self._bounds[j] is not None:
-                wj[np.ix_(idx, idx)] = w[np.ix_(idx, idx)]
-            self._lag_model[j] = float(np.mean(np.diag(lag)[idx] / np.diag(s)[idx]))
+                wj[a:b, a:b] = w[a:b, a:b]
+            self._lag_model[j] = float(np.mean(lag_d[a:b] / s_d[a:b]))
         self._w = w
         self._wj = wj
-        self._sd = np.sqrt(np.diag(s))
-        self._k = 0
+        self._sd = np.sqrt(s_d)
 
-    def _push(self, row: list[float]) -> None:
-        """The step's values into the ring buffer, the window's sums kept (re-summed once per
-        window length: no drift)."""
-        old = self._buf[self._pos]
-        if self._count == self._n_win:
-            self._sum -= old
-        else:
-            self._count += 1
-        r = np.asarray(row)
-        self._buf[self._pos] = r
-        self._sum += r
-        self._pos = (self._pos + 1) % self._n_win
-        self._since_exact += 1
-        if self._since_exact >= self._n_win:
-            self._sum = (
-                self._buf[: self._count].sum(axis=0) if self._count < self._n_win else self._buf.sum(axis=0)
-            )
-            self._since_exact = 0
+    def _push(self, row: Array, used: int) -> None:
+        """A chunk's sums into the ring of the window's chunks (the window's sums re-added from
+        the ring: no drift)."""
+        self._ring[self._pos] = row
+        self._ring_n[self._pos] = used
+        self._pos = (self._pos + 1) % self._n_ring
+        self._chunks = min(self._chunks + 1, self._n_ring)
+        self._sum = self._ring.sum(axis=0)
+        self._count = int(self._ring_n.sum())
 
     def _verdict(self) -> tuple[float | None, str | None]:
         """(ratio, the group that sets it) of the window; (None, None) while checking."""
@@ -368,7 +418,7 @@ class ConsistencyMonitor:
         not. (Shorter windows were not reliable on the training flights: a 5 s window of a
         matched flight reached z 0.24 on the elevator, full windows stayed below 0.)"""
         c, k = self._count, self._n_act
-        if c < self._n_win or not k:
+        if self._chunks < self._n_ring or c < 0.9 * self._n_win or not k:
             return [None] * k
         base = 3 * len(GROUPS)
         out: list[float | None] = []
@@ -441,6 +491,7 @@ class ConsistencyMonitor:
         """The summary's "consistency" section: the verdict of the run, when the first
         mismatch came (in filter-step time), how long the rows were mismatched, the largest
         windowed NIS per group against its bound, and what to do about it."""
+        self._flush()
         period = self._period
         if not self.available or not self.had_model:
             verdict = "not available"
