@@ -603,10 +603,46 @@ def _machine() -> str:
             f"python {platform.python_version()}")  # fmt: skip
 
 
-def run(a: argparse.Namespace) -> int:
+def _runner(a: argparse.Namespace) -> Any:
+    """The Dask runner of ``--executor dask`` (None otherwise); UsageError if it cannot connect."""
+    if a.executor != "dask":
+        return None
     from study.errors import SchedulerError
-    from study.executors import connect_scheduler, run_jobs
+    from study.executors import connect_scheduler
 
+    try:
+        return connect_scheduler(a.scheduler, a.workers)
+    except SchedulerError as exc:
+        raise UsageError(f"{exc}") from None
+
+
+def run_flights(job: Any, specs: Sequence[Any], shared: dict[str, Any], a: argparse.Namespace, runner: Any,
+                name: str) -> list[Any] | None:  # fmt: skip
+    """``job`` of every spec on the study's executors (``--executor``, ``--workers``), with a
+    progress bar unless ``--no-progress``; None after printing the one-line reason of a
+    CalibrationError (a flight or a replay failed). The runner is closed."""
+    from study.executors import run_jobs
+
+    bar = None
+    if not a.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), desc="flights", unit="flight")
+    try:
+        tick = (lambda _r: bar.update(1)) if bar is not None else None
+        return run_jobs(job, specs, shared, workers=1 if a.executor == "serial" else a.workers,
+                        runner=runner, on_result=tick)  # fmt: skip
+    except CalibrationError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return None
+    finally:
+        if bar is not None:
+            bar.close()
+        if runner is not None:
+            runner.close()
+
+
+def run(a: argparse.Namespace) -> int:
     out = Path(a.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -614,36 +650,17 @@ def run(a: argparse.Namespace) -> int:
         raise UsageError(f"cannot create --out {out}: {exc.strerror or exc}") from None
     specs = flight_specs(a.scenarios, a.levels, a.seeds, a.seed_base, a.duration, a.lowpass_hz,
                          a.engine, a.aircraft, a.turbulence_model)  # fmt: skip
-    runner = None
-    if a.executor == "dask":
-        try:
-            runner = connect_scheduler(a.scheduler, a.workers)
-        except SchedulerError as exc:
-            raise UsageError(f"{exc}") from None
+    runner = _runner(a)
     model = "" if a.engine == "windgpc" else f"JSBSim {a.aircraft} ({a.turbulence_model} turbulence), "
     print(f"calibration: {model}{len(specs)} flights of {a.duration:g} s ({', '.join(a.scenarios)} × "
           f"{', '.join(a.levels)} × {a.seeds}), truth low-pass {a.lowpass_hz:g} Hz, executor {a.executor}, "
           f"out {out}", flush=True)  # fmt: skip
-    bar = None
-    if not a.no_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(specs), desc="flights", unit="flight")
     shared = {"out": str(out.resolve()), "replay_args": tuple(a.replay_extra),
               "reuse_replays": a.reuse_replays}  # fmt: skip
     t0 = time.perf_counter()
-    try:
-        tick = (lambda _r: bar.update(1)) if bar is not None else None
-        results = run_jobs(flight_job, specs, shared, workers=1 if a.executor == "serial" else a.workers,
-                           runner=runner, on_result=tick)  # fmt: skip
-    except CalibrationError as exc:
-        print(f"calibration: error: {exc}", file=sys.stderr)
+    results = run_flights(flight_job, specs, shared, a, runner, "calibration")
+    if results is None:
         return 3
-    finally:
-        if bar is not None:
-            bar.close()
-        if runner is not None:
-            runner.close()
     wall = time.perf_counter() - t0
     summary = summarize_calibration(results, np.random.default_rng(a.bootstrap_seed), a.bootstrap)
     goals = evaluate_goals(summary)

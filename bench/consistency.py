@@ -605,9 +605,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 def run(a: argparse.Namespace) -> int:
-    from study.errors import SchedulerError
-    from study.executors import connect_scheduler, run_jobs
-
     out = Path(a.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -620,36 +617,17 @@ def run(a: argparse.Namespace) -> int:
         for ac in OWN_GAINS:
             specs += cal.flight_specs(*common, a.jsbsim_seeds, a.seed_base, a.duration, a.lowpass_hz,
                                   "jsbsim", ac, "jsbsim")  # fmt: skip
-    runner = None
-    if a.executor == "dask":
-        try:
-            runner = connect_scheduler(a.scheduler, a.workers)
-        except SchedulerError as exc:
-            raise UsageError(f"{exc}") from None
+    runner = cal._runner(a)
     n_rep = sum(len(replay_plan(s, wrong)) for s in specs)
     print(f"consistency: {len(specs)} flights of {a.duration:g} s, {n_rep} replays, executor {a.executor}, "
           f"out {out}", flush=True)  # fmt: skip
-    bar = None
-    if not a.no_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(specs), desc="flights", unit="flight")
     shared = {"out": str(out.resolve()), "replay_args": tuple(a.replay_extra),
               "reuse_replays": a.reuse_replays, "wrong_gains": wrong, "flights_from": a.flights_from,
               "scales": SCALES.tolist()}  # fmt: skip
     t0 = time.perf_counter()
-    try:
-        tick = (lambda _r: bar.update(1)) if bar is not None else None
-        per_flight = run_jobs(flight_job, specs, shared, workers=1 if a.executor == "serial" else a.workers,
-                              runner=runner, on_result=tick)  # fmt: skip
-    except CalibrationError as exc:
-        print(f"consistency: error: {exc}", file=sys.stderr)
+    per_flight = cal.run_flights(flight_job, specs, shared, a, runner, "consistency")
+    if per_flight is None:
         return 3
-    finally:
-        if bar is not None:
-            bar.close()
-        if runner is not None:
-            runner.close()
     wall = time.perf_counter() - t0
     results = [r for rs in per_flight for r in rs]
     summary = summarize(results, np.random.default_rng(a.bootstrap_seed), a.bootstrap, SCALES)
