@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from offline_synth.errors import WindGpcSynthError
 
@@ -160,11 +163,19 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     )
     p.add_argument(
         "--solver",
-        default="dense",
-        choices=("dense", "structured"),
-        help="Riccati solver: dense (Hamiltonian Schur) or structured (Kronecker form, quasi-Newton "
-        "from the block-diagonal solution, bounded-real certificate; blockwise only; for "
-        "hundreds to thousands of states)",
+        default="auto",
+        choices=("auto", "dense", "structured", "structured_v1"),
+        help="Riccati solver: dense (Hamiltonian Schur); structured (blockwise only: the problem split "
+        "exactly into independent subproblems, e.g. longitudinal and lateral, each solved densely or "
+        "iteratively, bounded-real certificate; thousands of states); structured_v1 (the one-piece "
+        "quasi-Newton of issue #3, for comparison); auto (default): structured above 600 states, else dense",
+    )
+    p.add_argument(
+        "--progress",
+        default="auto",
+        choices=("auto", "bar", "lines", "off"),
+        help="progress on stderr: a bar (tqdm), one line per step, or off; auto (default): the bar when "
+        "stderr is a terminal, else off",
     )
     p.add_argument(
         "--formulation",
@@ -207,7 +218,6 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 def _cmd_synth(args: argparse.Namespace) -> int:
     import dataclasses
-    import os
 
     import numpy as np
 
@@ -252,6 +262,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
             if args.uncertain_params.strip() == "all"
             else parse_params(args.uncertain_params)
         )
+        if not names:
+            raise ConfigError(f"--uncertain-params all: airframe {af.name} gives no coefficient a sigma > 0")
         cfg = SynthConfig(uncertain_kind="params", params=tuple(names), **base)  # type: ignore[arg-type]
     elif args.uncertain:
         cfg = SynthConfig(uncertain_kind="entries", entries=tuple(parse_entries(args.uncertain)), **base)  # type: ignore[arg-type]
@@ -260,11 +272,16 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     out_dir = os.path.dirname(os.path.abspath(args.out))
     if not os.path.isdir(out_dir) or not os.access(out_dir, os.W_OK):
         raise ConfigError(f"cannot write {args.out}: {out_dir} is not a writable directory")
-    outcome = synthesize_gain(af, cfg, lin)
+    progress = _Progress(args.progress)
     try:
-        write_gain_file(args.out, outcome.gain, sign_key=sign_key)
-    except OnboardError as exc:
-        raise ConfigError(str(exc)) from None
+        outcome = synthesize_gain(af, cfg, lin, progress=progress, log=progress.log)
+        progress("write the gain file", 0, 0)
+        try:
+            write_gain_file(args.out, outcome.gain, sign_key=sign_key)
+        except OnboardError as exc:
+            raise ConfigError(str(exc)) from None
+    finally:
+        progress.close()
     r = outcome.result
     labels = ", ".join(outcome.design.model.labels) or "none"
     print(
@@ -275,9 +292,104 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         f"  verified ||T||inf = {r.hinf_norm_verified:.6g}, "
         f"max Re eig(A-KC) = {r.spectral_abscissa:.4g} 1/s, "
         f"||K|| = {float(np.linalg.norm(r.K, 2)):.4g}\n"
-        f"  rate {cfg.rate_hz:g} Hz, time {outcome.elapsed_s:.2f} s, file {os.path.getsize(args.out)} bytes"
+        f"  rate {cfg.rate_hz:g} Hz, time {outcome.elapsed_s:.2f} s, file {os.path.getsize(args.out)} bytes, "
+        f"peak memory {_peak_rss_mb():.0f} MB"
     )
+    if outcome.subproblems:
+        print(_subproblem_table(outcome))
     return 0
+
+
+def _subproblem_table(outcome: object) -> str:
+    """The structured route's distinct subproblems: which block states, size, gamma*, ||K||."""
+    from offline_synth.augment import ZETA_NAMES
+    from offline_synth.dynamics import STATE_NAMES
+
+    names = (*STATE_NAMES, *ZETA_NAMES)
+    subs = getattr(outcome, "subproblems", ())
+    lines = [
+        f"  gamma* is set by: {getattr(outcome, 'sets_gamma', '')}",
+        "  subproblems (distinct ones: copies, block states, states each, solver, gamma*, ||K|| at the "
+        "operating gamma):",
+    ]
+    for sp in subs:
+        states = " ".join(names[i] if i < len(names) else str(i) for i in sp.states)
+        lines.append(
+            f"    {sp.label:34s} x{sp.copies:<4d} [{states}] {sp.n_terms * sp.n_block_states:6d} "
+            f"{sp.method:9s} {sp.gamma_star:.6g}  {sp.gain_norm:.4g}"
+        )
+    return "\n".join(lines)
+
+
+def _rss_mb() -> float:
+    """Resident memory now [MB] (Linux /proc; else the peak)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as f:
+            pages = int(f.read().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return _peak_rss_mb()
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process [MB] (ru_maxrss: KB on Linux, bytes on macOS)."""
+    import resource
+
+    peak = float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024
+
+
+class _Progress:
+    """Progress of `synth` on stderr: a tqdm bar, plain lines, or nothing; memory beside it.
+
+    Called as progress(what, done, total) by synth.synthesize_gain and the structured route
+    (done = total = 0: a new stage)."""
+
+    def __init__(self, mode: str) -> None:
+        if mode == "auto":
+            mode = "bar" if sys.stderr.isatty() else "off"
+        self.mode = mode
+        self.t0 = time.perf_counter()
+        self.bar: Any = None
+        if mode == "bar":
+            try:
+                from tqdm import tqdm
+            except ImportError:  # tqdm is in the synth extra; without it, plain lines
+                self.mode = "lines"
+            else:
+                fmt = "{desc} |{bar}| {n_fmt}/{total_fmt} [{elapsed}]{postfix}"
+                self.bar = tqdm(total=0, desc="synth", file=sys.stderr, unit="step", dynamic_ncols=True,
+                                bar_format=fmt)  # fmt: skip
+
+    def __call__(self, what: str, done: int, total: int) -> None:
+        mem = f"{_rss_mb():.0f} MB"
+        if self.mode == "bar" and self.bar is not None:
+            bar = self.bar
+            if total and getattr(bar, "total", 0) != total:
+                bar.total = total
+            bar.set_description_str(what[:60])
+            bar.set_postfix_str(mem)
+            if total:
+                bar.n = done
+            bar.refresh()
+        elif self.mode == "lines":
+            t = time.perf_counter() - self.t0
+            step = f" [{done}/{total}]" if total else ""
+            print(f"synth: {t:7.1f} s {mem:>9s}{step} {what}", file=sys.stderr, flush=True)
+
+    def log(self, line: str) -> None:
+        """A solver's log line: its own line, or the bar's description (a long iterative solve
+        is one unit of the bar; its trials show here)."""
+        if self.mode == "lines":
+            print(f"synth:   {line}", file=sys.stderr, flush=True)
+        elif self.mode == "bar" and self.bar is not None:
+            self.bar.set_description_str(line[:60])
+            self.bar.set_postfix_str(f"{_rss_mb():.0f} MB")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,7 +8,8 @@ returns a `GainFile` (onboard.gain_file, the one contract with the runtime) with
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 
 import numpy as np
@@ -20,13 +21,15 @@ from offline_synth.augment import (
     AugmentedSystem,
     augment,
 )
-from offline_synth.discretize import DiscreteObserver, discretize_observer
+from offline_synth.discretize import DiscreteObserver, discretize_observer, zoh
 from offline_synth.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from offline_synth.errors import ConfigError
 from offline_synth.gpc import Basis, GalerkinSystem, galerkin_system, make_basis
 from offline_synth.gpc.expectations import xi_gram
 from offline_synth.gpc_filter import FORMULATIONS, hinf_problem
 from offline_synth.hinf import FilterProblem, HinfResult, synthesize
+from offline_synth.hinf.decompose import decompose
+from offline_synth.hinf.decomposed import Progress, SubReport, synthesize_decomposed
 from offline_synth.hinf.structured import KroneckerProblem, kronecker_problem
 from offline_synth.hinf.synthesize import synthesize_kronecker
 from offline_synth.linearize import Linearization, linearize
@@ -40,7 +43,11 @@ from offline_synth.uncertainty import (
 from onboard.gain_file import GainFile, GainMeta
 
 METHODS = ("riccati", "lmi")
-SOLVERS = ("dense", "structured")  # Riccati route: dense Hamiltonian Schur, or hinf/structured.py
+# Riccati route: dense Hamiltonian Schur; "structured": decomposed into independent subproblems
+# (hinf/decomposed.py, issue #19); "structured_v1": the one-piece quasi-Newton of hinf/structured.py
+# (issue #3, kept for comparison); "auto": structured above AUTO_DENSE_MAX states, else dense.
+SOLVERS = ("dense", "structured", "structured_v1", "auto")
+AUTO_DENSE_MAX = 600
 
 
 @dataclass(frozen=True)
@@ -73,7 +80,9 @@ class SynthConfig:
             raise ConfigError(f"order must be an integer 0..6, got {self.order!r}")
         if self.solver not in SOLVERS:
             raise ConfigError(f"unknown solver {self.solver!r} ({', '.join(SOLVERS)})")
-        if self.solver == "structured" and (self.method != "riccati" or self.formulation != "blockwise"):
+        if self.solver in ("structured", "structured_v1") and (
+            self.method != "riccati" or self.formulation != "blockwise"
+        ):
             raise ConfigError("the structured solver needs the riccati method and the blockwise formulation")
         if not self.gamma_factor >= 1.0:
             raise ConfigError(f"gamma factor must be >= 1, got {self.gamma_factor!r}")
@@ -126,6 +135,8 @@ class SynthOutcome:
     observer: DiscreteObserver
     gain: GainFile
     elapsed_s: float
+    subproblems: tuple[SubReport, ...] = ()  # the structured route's subproblems (decomposed.py)
+    sets_gamma: str = ""  # which of them sets gamma*
 
 
 def uncertain_model(lin: Linearization, cfg: SynthConfig) -> UncertainModel:
@@ -166,6 +177,40 @@ def kronecker_design(design: Design) -> KroneckerProblem:
     return kronecker_problem(design.basis.norms, xi_gram(design.basis), a.A, A_list, a.G, a.C, a.F, a.L)
 
 
+def discretize_by_blocks(
+    design: Design, kp: KroneckerProblem, result: HinfResult, rate_hz: float
+) -> DiscreteObserver:
+    """discretize.discretize_observer for a gain of the structured route, one subproblem at a time.
+
+    A - K C is block diagonal in the subproblems of hinf/decompose.py (their structure was checked
+    on the dense problem by the route's certificate, and K is zero between them), so
+    expm([[A_cl, Bbar], [0, 0]] T) has Phi = blkdiag(expm(A_cl,s T)) and the rows of Gamma of
+    subproblem s are those of its own ZOH with Bbar's rows (Eq. 42). The spectral radius is the
+    largest over the blocks: max |eig Phi_s| up to 3 000 states, else exp(T max Re eig(A - K C))
+    (eig expm(A T) = exp(eig(A) T)), the route's abscissa.
+    """
+    if not (rate_hz > 0 and np.isfinite(rate_hz)):
+        raise ConfigError(f"rate must be a positive number of Hz, got {rate_hz!r}")
+    gs, K, n_y = design.galerkin, result.K, design.n_y
+    nb, m = kp.block_size, kp.C0.shape[0]
+    n, nu = gs.A.shape[0], gs.B.shape[1]
+    dt = 1.0 / rate_hz
+    Phi = np.zeros((n, n))
+    Gam = np.zeros((n, nu + n_y))
+    rho = 0.0
+    for s in decompose(kp):
+        r, mm = s.global_rows(nb), s.global_meas(m)
+        A_cl = gs.A[np.ix_(r, r)] - K[np.ix_(r, mm)] @ gs.C[np.ix_(mm, r)]
+        Phi_s, Gam_s = zoh(A_cl, np.hstack([gs.B[r, :], K[r, :n_y]]), dt)
+        Phi[np.ix_(r, r)] = Phi_s
+        Gam[r, :] = Gam_s
+        if r.size <= 3000:
+            rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(Phi_s)))))
+        else:
+            rho = max(rho, float(np.exp(dt * result.spectral_abscissa)))
+    return DiscreteObserver(Phi, Gam[:, :nu], Gam[:, nu:], float(rate_hz), rho)
+
+
 def _version() -> str:
     try:
         return metadata.version("windgpc")
@@ -180,11 +225,45 @@ def wind_map(design: Design) -> np.ndarray:
     return np.kron(np.eye(design.basis.n_terms), block)
 
 
-def synthesize_gain(af: Airframe, cfg: SynthConfig, lin: Linearization | None = None) -> SynthOutcome:
-    """Run the whole pipeline and return the gain file contents with the synthesis evidence."""
+def resolve_solver(cfg: SynthConfig, n_states: int, n_xi: int) -> SynthConfig:
+    """cfg with solver "auto" made concrete: structured above AUTO_DENSE_MAX states (blockwise
+    Riccati gPC problems only), else dense. Other solvers are returned unchanged."""
+    if cfg.solver != "auto":
+        return cfg
+    big = n_states > AUTO_DENSE_MAX and n_xi > 0
+    ok = cfg.method == "riccati" and cfg.formulation == "blockwise"
+    return replace(cfg, solver="structured" if big and ok else "dense")
+
+
+def synthesize_gain(
+    af: Airframe,
+    cfg: SynthConfig,
+    lin: Linearization | None = None,
+    progress: Progress | None = None,
+    log: Callable[[str], None] | None = None,
+) -> SynthOutcome:
+    """Run the whole pipeline and return the gain file contents with the synthesis evidence.
+
+    progress(what, done, total) follows the structured route's units (decomposed.py); done = total
+    = 0 announces a stage. log(line) gets the route's solver log."""
     t0 = time.perf_counter()
+    if progress is not None:
+        progress("Galerkin design", 0, 0)
     design = build_design(af, cfg, lin)
+    cfg = resolve_solver(cfg, design.problem.n_states, design.model.n_xi)
+    if progress is not None:
+        progress(f"H-inf synthesis ({cfg.solver}, {design.problem.n_states} states)", 0, 0)
+    design = replace(design, config=cfg)
+    subproblems: tuple[SubReport, ...] = ()
+    sets_gamma = ""
+    kp: KroneckerProblem | None = None
     if cfg.solver == "structured" and design.model.n_xi > 0:
+        kp = kronecker_design(design)
+        out = synthesize_decomposed(
+            kp, cfg.gamma_factor, cfg.q_reg, cfg.eps_reg, problem=design.problem, progress=progress, log=log
+        )
+        result, subproblems, sets_gamma = out.result, out.subproblems, out.sets_gamma
+    elif cfg.solver == "structured_v1" and design.model.n_xi > 0:
         result = synthesize_kronecker(
             kronecker_design(design), cfg.gamma_factor, cfg.q_reg, cfg.eps_reg, problem=design.problem
         )
@@ -197,7 +276,12 @@ def synthesize_gain(af: Airframe, cfg: SynthConfig, lin: Linearization | None = 
             eps_reg=cfg.eps_reg,
         )
     gs = design.galerkin
-    obs = discretize_observer(gs.A, gs.B, gs.C, result.K, design.n_y, cfg.rate_hz)
+    if progress is not None:
+        progress("discretize", 0, 0)
+    if kp is None:
+        obs = discretize_observer(gs.A, gs.B, gs.C, result.K, design.n_y, cfg.rate_hz)
+    else:
+        obs = discretize_by_blocks(design, kp, result, cfg.rate_hz)
     model = design.model
     meta = GainMeta(
         airframe_name=af.name,
@@ -244,4 +328,4 @@ def synthesize_gain(af: Airframe, cfg: SynthConfig, lin: Linearization | None = 
             "observer_spectral_radius": obs.spectral_radius,
         },
     )
-    return SynthOutcome(design, result, obs, gain, time.perf_counter() - t0)
+    return SynthOutcome(design, result, obs, gain, time.perf_counter() - t0, subproblems, sets_gamma)

@@ -1,5 +1,10 @@
 """A structured Riccati route for the blockwise gPC filter problem (issue #3, scaling targets).
 
+Since issue #19 this one-piece route is "structured_v1" (synth --solver structured_v1, kept for
+same-run baselines); --solver structured first splits the problem exactly into independent
+subproblems (decompose.py, decomposed.py) and solves the large ones with iterative.py, which
+reuses KroneckerProblem, regularize, scaled and block_gamma_star from here.
+
 The blockwise Galerkin problem (gpc_filter.hinf_problem, formulation "blockwise") has Kronecker
 structure (Eq. (40a), (41), (51)-(52)), with N_p coefficient blocks of n_b states each:
 
