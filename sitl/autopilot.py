@@ -72,9 +72,15 @@ class Path:
             dn[-1], de[-1] = dn[-2], de[-2]
         self.course = np.arctan2(de, dn)
         self.count = len(pts)
+        # the last sample of each segment (a segment's samples are contiguous)
+        self._seg_last = {int(k): int(i) for i, k in enumerate(self.seg)}
 
     def segment_kind(self, index: int) -> str:
         return self.segments[int(self.seg[index])].kind
+
+    def remaining_in_segment_m(self, index: int) -> float:
+        """Distance from sample `index` to the end of its segment (m, along the path)."""
+        return (self._seg_last[int(self.seg[index])] - index) * PATH_SPACING_M
 
     def nearest(self, n: float, e: float, hint: int, window: int = 300) -> int:
         """Index of the nearest sample, searched forward (and a little back) from `hint`."""

@@ -62,6 +62,9 @@ def _cmd_fly(a: argparse.Namespace) -> int:
         )
         if s.faults:
             print("faults: " + ", ".join(f"{k} {v}" for k, v in s.faults.items() if v))
+        if cfg.scenario == "identify":
+            done = ", ".join(f"{k} {v}" for k, v in s.maneuvers.items()) or "none (no leg long enough)"
+            print(f"identification maneuvers completed: {done}")
         for path in (s.tlog_path, s.truth_path, s.sidecar_path):
             if path:
                 print(f"wrote {path}")

@@ -52,8 +52,18 @@ from offline_synth.jsbsim.flown_trim import effectiveness
 from offline_synth.jsbsim.model import TURBULENCE_MILSPEC
 from sitl.autopilot import Autopilot, AutopilotGains, Nominal, Path
 from sitl.errors import ScenarioError
+from sitl.excitation import Excitation
 from sitl.mavlink_out import MavlinkOut, Sink, UdpLink, VehicleOutputs
-from sitl.scenario import ENGINE_FIELDS, FlightConfig, FlightSummary, LoopRecord, build_path, flight_io
+from sitl.scenario import (
+    ENGINE_FIELDS,
+    FlightConfig,
+    FlightSummary,
+    LoopRecord,
+    build_path,
+    excitation_for,
+    excite,
+    flight_io,
+)
 from sitl.sensors import Sensors
 from sitl.truth import TruthWriter
 from sitl.wind import WindConfig, WindModel
@@ -210,9 +220,10 @@ def fly_jsbsim(
     sensors = Sensors(cfg.sensor_noise, cfg.home, rng_sens)
     with flight_io(cfg, actuators=None, airspeed_trim_mps=trim.airspeed_mps,
                    extra_sinks=extra_sinks, on_ready=on_ready) as io:  # fmt: skip
+        exc = excitation_for(cfg)
         summary = _loop(cfg, ac, r0, ap, wind, gust if own else None, sensors, io.out, io.truth, io.udp,
-                        path, stop)  # fmt: skip
-        return io.summary(summary, lambda: sidecar_meta_jsbsim(cfg, ac, trim, wind, seed_jsbsim))
+                        path, stop, exc)  # fmt: skip
+        return io.summary(summary, lambda: sidecar_meta_jsbsim(cfg, ac, trim, wind, seed_jsbsim), exc)
 
 
 def _loop(  # type: ignore[no-untyped-def]
@@ -228,6 +239,7 @@ def _loop(  # type: ignore[no-untyped-def]
     udp: UdpLink | None,
     path: Path,
     stop: threading.Event | None,
+    exc: Excitation | None = None,
 ):
     """scenario._loop's schedule and record (scenario.LoopRecord) on the JSBSim aircraft."""
     pwm_map = ac.info.pwm_map()
@@ -244,6 +256,7 @@ def _loop(  # type: ignore[no-untyped-def]
         vel = r.velocity_ned_mps
         if cfg.autopilot:
             u_cmd = ap.update(x, vel, r.airspeed_mps, r.specific_force_body_mps2[0], dt, r.rho_kg_m3)
+            u_cmd = excite(exc, ap, path, t, vel, u_cmd)
         if k % rec.est_every == 0:
             est = sensors.measure(t_us, x, vel, r.specific_force_body_mps2, r.airspeed_mps, r.rho_kg_m3)
             out.tick(t_us, est, VehicleOutputs(tuple(u_cmd), pwm_map.pwm(u_cmd)))  # type: ignore[arg-type]

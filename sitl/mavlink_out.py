@@ -75,6 +75,17 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 0.0,
 }
+#: The identify scenario's streams (issue #16): what identification needs, at the rates PX4 gives
+#: on request (MAV_CMD_SET_MESSAGE_INTERVAL; the default 10 Hz SERVO_OUTPUT_RAW is too slow for
+#: a 3-2-1-1 with 0.3 s pulses): the surface commands at 50 Hz, the IMU (specific force and body
+#: rates) at 100 Hz, airspeed (VFR_HUD) and the velocity (LOCAL_POSITION_NED) at 50 Hz.
+IDENTIFY_RATES_HZ: dict[int, float] = {
+    **DEFAULT_RATES_HZ,
+    mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 50.0,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU: 100.0,
+    mav.MAVLINK_MSG_ID_VFR_HUD: 50.0,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+}
 #: Messages that can only be sent on request (no periodic stream of their own).
 ON_REQUEST = (mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
 

@@ -6,6 +6,9 @@ Scenarios (positions NED relative to home, the ground station):
           and E = +R (south), so four passes take two laps. The flight keeps lapping.
   box     a square with rounded corners (four 90-degree turns a lap).
   loiter  a circle about home (turning all the time).
+  identify  the passes racetrack with identification maneuvers on its straight legs (3-2-1-1 on
+          elevator, aileron and rudder, a throttle doublet; sitl/excitation.py) and the streams
+          identification needs at its rates (mavlink_out.IDENTIFY_RATES_HZ).
 
 `fly(config)` runs one flight in-process and returns a `FlightSummary`; `stream_udp(config)`
 is the same with a UDP link (PX4 SITL's onboard port by default) and wall-clock pacing.
@@ -29,15 +32,16 @@ from offline_synth.errors import TrimError
 from offline_synth.trim import TrimResult, trim
 from sitl.autopilot import Arc, Autopilot, AutopilotGains, Line, Nominal, Path
 from sitl.errors import ParameterDrawError, ScenarioError
+from sitl.excitation import Excitation, ExcitationConfig
 from sitl.faults import FaultInjector, FaultSpec
-from sitl.mavlink_out import MavlinkOut, Sink, UdpLink, VehicleOutputs
+from sitl.mavlink_out import IDENTIFY_RATES_HZ, MavlinkOut, Sink, UdpLink, VehicleOutputs
 from sitl.sensors import Home, SensorNoise, Sensors
 from sitl.tlog import TlogWriter
 from sitl.truth import TruthWriter
 from sitl.vehicle import ActuatorConfig, Vehicle
 from sitl.wind import TURBULENCE_LEVELS, WindConfig, WindModel
 
-SCENARIOS: tuple[str, ...] = ("passes", "box", "loiter")
+SCENARIOS: tuple[str, ...] = ("passes", "box", "loiter", "identify")
 PARAM_MODES: tuple[str, ...] = ("nominal", "sampled")
 #: windgpc: the shared nonlinear model (sitl.vehicle); jsbsim: a JSBSim aircraft (sitl/engine_jsbsim.py)
 ENGINES: tuple[str, ...] = ("windgpc", "jsbsim")
@@ -157,6 +161,7 @@ class FlightSummary:
     sidecar_path: str | None
     udp_local: tuple[str, int] | None
     faults: dict[str, int] = field(default_factory=dict)  # what the fault injector did
+    maneuvers: dict[str, int] = field(default_factory=dict)  # identify: completed maneuvers per axis
 
 
 # ---------------------------------------------------------------- scenarios
@@ -164,7 +169,7 @@ class FlightSummary:
 
 def build_path(cfg: FlightConfig) -> Path:
     """The scenario's path (see the module docstring)."""
-    if cfg.scenario == "passes":
+    if cfg.scenario in ("passes", "identify"):
         R, half = cfg.turn_radius_m, cfg.pass_length_m / 2
         return Path(
             [
@@ -286,11 +291,24 @@ class FlightIO:
     udp: UdpLink | None
     injector: FaultInjector | None
 
-    def summary(self, loop: dict[str, Any], sidecar_meta: Callable[[], dict[str, object]]) -> FlightSummary:
-        """The FlightSummary of the loop's record; writes the truth sidecar (`sidecar_meta()`)."""
+    def summary(
+        self,
+        loop: dict[str, Any],
+        sidecar_meta: Callable[[], dict[str, object]],
+        excitation: Excitation | None = None,
+    ) -> FlightSummary:
+        """The FlightSummary of the loop's record; writes the truth sidecar (`sidecar_meta()`,
+        with the maneuvers flown under "excitation" for the identify scenario)."""
         sidecar = None
         if self.truth is not None:
-            sidecar = str(self.truth.write_sidecar(sidecar_meta()))
+            meta = sidecar_meta()
+            if excitation is not None:
+                meta["excitation"] = excitation.sidecar()
+            sidecar = str(self.truth.write_sidecar(meta))
+        done: dict[str, int] = {}
+        for f in excitation.flown if excitation is not None else ():
+            if f.completed:
+                done[f.axis] = done.get(f.axis, 0) + 1
         return FlightSummary(
             **loop,
             tlog_path=self.cfg.tlog_path,
@@ -298,6 +316,7 @@ class FlightIO:
             sidecar_path=sidecar,
             udp_local=self.udp.local_address if self.udp else None,
             faults=dict(self.injector.counts) if self.injector is not None else {},
+            maneuvers=done,
         )
 
 
@@ -330,9 +349,11 @@ def flight_io(
         if cfg.faults:
             # Its own stream (the seed's other streams are unchanged by adding faults).
             injector = FaultInjector(cfg.faults, np.random.default_rng([cfg.seed, 0xFA17]), message_ids())
+        rates = IDENTIFY_RATES_HZ if cfg.scenario == "identify" else None
         out = MavlinkOut(
-            cfg.home, actuators, epoch, sinks, faults=injector, airspeed_trim_mps=airspeed_trim_mps
-        )
+            cfg.home, actuators, epoch, sinks, rates_hz=rates, faults=injector,
+            airspeed_trim_mps=airspeed_trim_mps,
+        )  # fmt: skip
         if on_ready is not None:
             on_ready(udp.local_address if udp else None)
         yield FlightIO(cfg, out, truth, udp, injector)
@@ -429,6 +450,23 @@ class LoopRecord:
         }
 
 
+def excitation_for(cfg: FlightConfig) -> Excitation | None:
+    """The identification sequencer of the identify scenario (flown with the autopilot), else None."""
+    if cfg.scenario != "identify" or not cfg.autopilot:
+        return None
+    return Excitation(ExcitationConfig())
+
+
+def excite(exc: Excitation | None, ap: Autopilot, path: Path, t: float, vel_ned: Any,
+           u_cmd: list[float]) -> list[float]:  # fmt: skip
+    """`u_cmd` with the identification maneuver's input added (unchanged without `exc`)."""
+    if exc is None:
+        return u_cmd
+    straight = path.segment_kind(ap.index) == "straight"
+    vg = max(math.hypot(float(vel_ned[0]), float(vel_ned[1])), 3.0)
+    return exc.update(t, straight, path.remaining_in_segment_m(ap.index) / vg, u_cmd)
+
+
 # ---------------------------------------------------------------- the flight loop
 
 
@@ -471,8 +509,9 @@ def fly(
     sensors = Sensors(cfg.sensor_noise, cfg.home, rng_sens)
     with flight_io(cfg, actuators=af.actuators, airspeed_trim_mps=tp.trim.airspeed_mps,
                    extra_sinks=extra_sinks, on_ready=on_ready) as io:  # fmt: skip
-        summary = _loop(cfg, af, tp, veh, ap, wind, sensors, io.out, io.truth, io.udp, path, stop)
-        return io.summary(summary, lambda: sidecar_meta(cfg, af, tp, wind))
+        exc = excitation_for(cfg)
+        summary = _loop(cfg, af, tp, veh, ap, wind, sensors, io.out, io.truth, io.udp, path, stop, exc)
+        return io.summary(summary, lambda: sidecar_meta(cfg, af, tp, wind), exc)
 
 
 def _loop(  # type: ignore[no-untyped-def]
@@ -488,6 +527,7 @@ def _loop(  # type: ignore[no-untyped-def]
     udp: UdpLink | None,
     path: Path,
     stop: threading.Event | None,
+    exc: Excitation | None = None,
 ):
     u_trim = [float(v) for v in tp.trim.u]
     u_cmd = list(u_trim)
@@ -505,7 +545,7 @@ def _loop(  # type: ignore[no-untyped-def]
         vel = veh.velocity_ned(w0)
         if cfg.autopilot:
             f_body = veh.specific_force_body()
-            u_cmd = ap.update(veh.x, vel, veh.airspeed_mps, f_body[0], dt, rho)
+            u_cmd = excite(exc, ap, path, t, vel, ap.update(veh.x, vel, veh.airspeed_mps, f_body[0], dt, rho))
         if k % rec.est_every == 0:
             f_body = veh.specific_force_body()
             est = sensors.measure(t_us, veh.x, vel, f_body, veh.airspeed_mps, rho)
