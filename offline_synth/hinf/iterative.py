@@ -35,7 +35,7 @@ import scipy.sparse as sp
 
 from offline_synth.errors import SynthesisError
 from offline_synth.hinf.problem import FloatArray
-from offline_synth.hinf.structured import KroneckerProblem
+from offline_synth.hinf.structured import Anderson, KroneckerProblem
 
 _CHUNK_BYTES = 64 * 2**20  # working set of one column chunk of the coupling products
 
@@ -223,22 +223,17 @@ class ClassLyapunov:
         return np.ascontiguousarray(X.transpose(0, 2, 1, 3)).reshape(n_p * nb, n_p * nb)
 
 
-class PackedAnderson:
+class PackedAnderson(Anderson):
     """Anderson mixing (type II) on symmetric iterates, history stored as upper triangles.
 
-    With f_i = D_i, dF_i = f_{i+1} - f_i, dX_i = x_{i+1} - x_i, the update is
-    x + f - sum_i c_i (dX_i + dF_i), c = argmin ||f - dF c|| (as structured._Anderson; the inner
-    product is that of the packed triangles).
+    structured.Anderson's update (x + f - sum_i c_i (dX_i + dF_i), c = argmin ||f - dF c||) on
+    the packed upper triangles: half the memory, and the inner product is that of the triangles.
     """
 
     def __init__(self, n: int, memory: int) -> None:
-        self.n, self.m = n, memory
+        super().__init__(memory)
+        self.n = n
         self.offsets = np.concatenate([[0], np.cumsum(np.arange(n, 0, -1))]).astype(np.int64)
-        self.prev_x: FloatArray | None = None
-        self.prev_f: FloatArray | None = None
-        self.dF: list[FloatArray] = []
-        self.dXF: list[FloatArray] = []
-        self.gram = np.zeros((0, 0))
 
     def pack(self, X: FloatArray) -> FloatArray:
         out = np.empty(int(self.offsets[-1]))
@@ -261,32 +256,7 @@ class PackedAnderson:
     def step(self, P: FloatArray, D: FloatArray) -> FloatArray:
         if self.m <= 0:
             return P + D
-        x, f = self.pack(P), self.pack(D)
-        if self.prev_x is not None and self.prev_f is not None:
-            df = f - self.prev_f
-            dxf = x - self.prev_x
-            dxf += df
-            if len(self.dF) == self.m:
-                self.dF.pop(0)
-                self.dXF.pop(0)
-                self.gram = self.gram[1:, 1:]
-            row = np.array([float(d @ df) for d in self.dF] + [float(df @ df)])
-            k = row.size
-            g = np.empty((k, k))
-            g[: k - 1, : k - 1] = self.gram
-            g[k - 1, :] = row
-            g[:, k - 1] = row
-            self.gram = g
-            self.dF.append(df)
-            self.dXF.append(dxf)
-        self.prev_x, self.prev_f = x, f
-        out = x + f
-        if self.dF:
-            rhs = np.array([float(d @ f) for d in self.dF])
-            coef = np.linalg.lstsq(self.gram, rhs, rcond=1e-12)[0]
-            for c, dxf_k in zip(coef, self.dXF):
-                out -= c * dxf_k
-        return self.unpack(out)
+        return self.unpack(super().step(self.pack(P), self.pack(D)))
 
 
 @dataclass(frozen=True)

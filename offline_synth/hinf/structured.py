@@ -343,7 +343,7 @@ def _congruence(T: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     return out.reshape(n_p, n_p, nb, nb).transpose(1, 2, 0, 3)
 
 
-class _Anderson:
+class Anderson:
     """Anderson mixing (type II, memory m) for the fixed-point map g(P) = P + D(P).
 
     With f_i = D_i, differences dF_i = f_{i+1} - f_i, dX_i = x_{i+1} - x_i, the update is
@@ -446,7 +446,7 @@ def solve_structured(
         P = bd[0]
     else:
         P = P_start.copy()
-    mixer = _Anderson(anderson)
+    mixer = Anderson(anderson)
     best = math.inf
     cond_v = math.nan
     grow = 0
