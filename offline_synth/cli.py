@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_linearize)
     _add_synth(sub)
     _add_airframe(sub)
+    _add_reduce(sub)
     return parser
 
 
@@ -122,6 +123,81 @@ def _cmd_airframe(args: argparse.Namespace) -> int:
     print(run_airframe_command(args.from_jsbsim, args.out, sigma_fraction=args.sigma_fraction,
                                sigma_floor=args.sigma_floor, propulsion=args.propulsion,
                                channels=args.channels))  # fmt: skip
+    return 0
+
+
+def _add_reduce(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "reduce",
+        help="a reduced-order filter: balanced truncation of a gain (issue #19 item 4)",
+        description="Balanced truncation (discrete, square-root method, per independent block of "
+        "Phi) of a gain's filter from (du, dy) to the wind mean, its gPC coefficients scaled by "
+        "sqrt(<phi_j^2>) and the measured-state predictions; writes a schema-4 gain that "
+        "`python -m onboard` runs unchanged. Prints the Hankel singular values and the a-priori "
+        "bound 2 x the dropped ones on the H-inf norm of the output error per unit input "
+        "(|mean and sigma difference| <= the output error's norm at every step).",
+    )
+    p.add_argument("gain", metavar="GAIN", help="the full gain file (.npz) to reduce")
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument("--order", type=int, metavar="R", help="keep R states")
+    how.add_argument("--tolerance", type=float, metavar="M_S",
+                     help="keep the fewest states whose bound is <= M_S (m/s of wind output error "
+                          "per unit norm of [du; dy], SI units)")  # fmt: skip
+    p.add_argument("--innovation-weight", type=float, default=1.0, metavar="W",
+                   help="weight of the measured-state rows C x (the innovations' predictions, SI "
+                        "units) beside the wind rows (default 1; 0: wind only)")  # fmt: skip
+    p.add_argument("--reset-weight", type=float, default=0.03, metavar="W",
+                   help="weight of the runtime's state resets (segment starts: the wind states "
+                        "rotated, the measured states seeded) as virtual inputs (default 0.03: once "
+                        "per 1000 steps; 0: the inputs only)")  # fmt: skip
+    p.add_argument("--out", required=True, metavar="FILE", help="reduced gain file to write (.npz)")
+    p.add_argument("--sign-key", metavar="FILE", help="sign the reduced gain (as synth --sign-key)")
+    p.add_argument("--gain-max-mb", type=float, default=None, metavar="MB",
+                   help="cap on the input gain's uncompressed size (default: the runtime's)")
+    p.set_defaults(handler=_cmd_reduce)
+
+
+def _cmd_reduce(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import numpy as np
+
+    from offline_synth.errors import ConfigError
+    from offline_synth.reduce import error_norm_sweep, reduce_gain
+    from onboard.errors import OnboardError
+    from onboard.gain_file import load_gain_key, read_gain_file, write_gain_file
+
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    if not os.path.isdir(out_dir) or not os.access(out_dir, os.W_OK):
+        raise ConfigError(f"cannot write {args.out}: {out_dir} is not a writable directory")
+    if os.path.abspath(args.out) == os.path.abspath(args.gain):
+        raise ConfigError("--out must not be the input gain")
+    cap = None if args.gain_max_mb is None else int(args.gain_max_mb * 1e6)
+    try:
+        key = load_gain_key(args.sign_key) if args.sign_key is not None else None
+        t0 = time.perf_counter()
+        gain = read_gain_file(args.gain, max_bytes=cap)
+        t_read = time.perf_counter() - t0
+        red = reduce_gain(gain, args.order, args.tolerance, args.innovation_weight, args.reset_weight)
+        swept, at = error_norm_sweep(gain, red.gain)
+        more = {**red.gain.meta.reduced, "swept_error_hinf": swept, "swept_at_radps": at}
+        write_gain_file(args.out, dataclasses.replace(red.gain, meta=dataclasses.replace(
+            red.gain.meta, reduced=more)), sign_key=key)  # fmt: skip
+    except OnboardError as exc:
+        raise ConfigError(str(exc)) from None
+    h, r = red.hsv, red.order
+    shown = " ".join(f"{v:.3g}" for v in h[: min(r, 8)])
+    print(
+        f"reduced gain {args.out}: {r} of {gain.n_states} states ({red.n_components} blocks of Phi, "
+        f"largest {red.largest_component}; {int(np.sum(h > 0))} Hankel singular values > 0)\n"
+        f"  Hankel singular values: {shown} ... kept down to {h[r - 1]:.3g}, first dropped "
+        f"{h[r] if r < h.size else 0.0:.3g}\n"
+        f"  bound ||G - G_r||inf <= 2 sum(dropped) = {red.bound:.3g} (m/s per unit [du; dy]; "
+        f"innovation weight {red.innovation_weight:g}, reset weight {red.reset_weight:g}); "
+        f"measured ||G - G_r||inf >= {swept:.3g} (400-frequency sweep, peak at {at:.3g} rad/s)\n"
+        f"  time {red.elapsed_s:.2f} s (reading the gain {t_read:.1f} s), file "
+        f"{os.path.getsize(args.out)} bytes, peak memory {_peak_rss_mb():.0f} MB"
+    )
     return 0
 
 

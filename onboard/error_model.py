@@ -29,6 +29,15 @@ discrete system z = [E; τ]::
     Q = [M₂; I] (σ_w² Q_τg + q_m Q_τm) [M₂; I]ᵀ + diag(Γ_y R Γ_yᵀ, 0)     (Φ_τ, Q_τ by Van Loan over T)
     wind error e_k = H z_k,  H = [Z_map[0:3], 0]                            Eq. (41c), (30)
 
+A reduced gain (onboard.gain_file schema 4) is the filter X̂ = T x_r of its lift: exactly
+X̂⁺ = (T Φ_r S) X̂ + T Γ_u,r u + T Γ_y,r y while X̂ stays in the range of T (S T = I), so its error
+system is the one above with Φ → T Φ_r S, Γ_y → T Γ_y,r and H block 0's ζ rows (the full gain's
+Z_map, the ζ selector: offline_synth/reduce.py refuses any other), in the full coordinates, at
+the full cost. The residual [T Φ_r S P₀ + T Γ_y,r C − P₀ e^{A_A T}] no longer vanishes on the
+position and ζ columns: it is the reduction error acting on the truth, which this model drops
+(it is bounded by the reduction's bound, the gain's ``reduced`` metadata). A reduced gain of a
+filter over ``max_states`` (onboard.error_cov) gets no error model, as its full gain does not.
+
 P∞ = F P∞ Fᵀ + Q is linear in the intensities: P∞ = σ_w² P_g + P_n + q_m P_m (three discrete
 Lyapunov solves by doubling, at the first segment).
 """
@@ -265,6 +274,17 @@ class ErrorModel:
         return j, w @ qd @ w.T
 
 
+def _filter_maps(gain: GainFile) -> tuple[Array, Array, Array]:
+    """Φ, Γ_y and block 0's wind rows of the filter in the full gPC state (module docstring: a
+    reduced gain's lifted T Φ_r S, T Γ_y,r and the ζ selector)."""
+    if gain.lift is None or gain.project is None:
+        return np.asarray(gain.Phi), np.asarray(gain.Gamma_y), np.asarray(gain.Z_map[:N_WIND])
+    t, s = gain.lift, gain.project
+    h = np.zeros((N_WIND, gain.n_states))
+    h[:, list(gain.meta.wind_state_indices)] = np.eye(N_WIND)
+    return t @ (gain.Phi @ s), t @ gain.Gamma_y, h
+
+
 def build_error_model(
     gain: GainFile,
     noise: SensorNoiseModel,
@@ -279,6 +299,7 @@ def build_error_model(
     n, bs, n_p = gain.n_states, meta.block_size, gain.n_p
     wi = list(meta.wind_state_indices)
     names = list(meta.state_names)
+    phi, gy, h_wind = _filter_maps(gain)
     need = ("X_N", "X_E", "X_D", "theta", "u_r", "v_r", "w_r")
     if any(s not in names[:bs] for s in need) or len(wi) != N_WIND:
         raise ValueError("the error model needs the fixed-wing state layout (X, Θ, v_r, ω, ζ)")
@@ -306,20 +327,19 @@ def build_error_model(
     m2 = -0.5 * t * p0_pi @ c_dw + p0_ev @ c_g
     nz = n + N_TAU
     f = np.zeros((nz, nz))
-    f[:n, :n] = gain.Phi
+    f[:n, :n] = phi
     f[:n, n:] = m1 + m2 @ phi_t
     f[n:, n:] = phi_t
     g = np.vstack([m2, np.eye(N_TAU)])
     q_g = g @ q_tg @ g.T
     q_m = g @ q_tm @ g.T
     q_n = np.zeros((nz, nz))
-    gy = gain.Gamma_y
     q_n[:n, :n] = (gy * noise.variances(gain.n_y)) @ gy.T
     if system is not None:
         system += [f, q_g, q_n, q_m]
     (p_g, p_n, p_m), powers = lyap_discrete(f, [q_g, q_n, q_m])
     h = np.zeros((3, nz))
-    h[:, :n] = gain.Z_map[:N_WIND]
+    h[:, :n] = h_wind
     idx_zeta = np.array([j * bs + i for j in range(n_p) for i in wi], dtype=np.intp)
     idx_rb = block_rigid_body_indices(meta, n_p)
     hph = (h @ p_g @ h.T, h @ p_n @ h.T, h @ p_m @ h.T)
@@ -366,7 +386,7 @@ def innovation_model(
 ) -> InnovationModel | None:
     """The InnovationModel of ``gain`` from its joint error system (F, Γ_y, R and the three
     stationary parts of P); None when a measurement is not one of the model's states."""
-    sel = measured_state_indices(gain)
+    sel = measured_state_indices(gain, lifted=True)  # (a reduced gain: in its lift, C T x_r)
     if sel is None:
         return None
     r = np.diag(r_diag)

@@ -12,6 +12,13 @@ Wind output, in the model's track frame (the caller rotates mean and covariance 
 * covariance  Cov[w̄] = Σ_{j≥1} ⟨φ_j²⟩ Z_j Z_jᵀ                        Eq. (31c), orthogonality
 * variance    Var[w̄_k] = Σ_{j≥1} ⟨φ_j²⟩ Z_{j,k}²                      (diagonal of the above)
 
+A reduced gain (onboard.gain_file, schema 4: offline_synth/reduce.py) steps r states x_r with
+the same equations (its Φ, Γ, Z_map are r-column) and shows the runtime the full gPC state
+through its lift T and projection S (x ≈ T x_r, x_r = S x, S T = I): ``state`` is T x_r, and
+``reset``, ``reset_rigid_body``, ``seed_states`` apply the full state's operation then project,
+x_r ← S op(T x_r) (for the resets, r × r and r × |idx| maps made once). Its innovations predict
+the measured states by C T x_r (the rows of T of block 0's measured states).
+
 For a nominal gain (N_p = 1) the sum is empty: the covariance is exactly zero and the
 estimate carries ``parametric=False`` ("no parameter variance available"), which is not the
 same as "the parameters cause no variance".
@@ -59,7 +66,7 @@ class WindFilter:
 
     def __init__(self, gain: GainFile) -> None:
         self.gain = gain
-        n, n_u, n_y, n_p = gain.n_states, gain.n_u, gain.n_y, gain.n_p
+        n, n_u, n_y, n_p = gain.n_filter_states, gain.n_u, gain.n_y, gain.n_p
         self._n_u = n_u
         self._n_y = n_y
         self._n_p = n_p
@@ -68,6 +75,11 @@ class WindFilter:
         self._zmap = np.ascontiguousarray(gain.Z_map)
         self._norms_hi = np.ascontiguousarray(gain.norms[1:, None])  # ⟨φ_j²⟩, j ≥ 1
         self._rigid_idx = block_rigid_body_indices(gain.meta, n_p)
+        self._lift, self._project = gain.lift, gain.project  # T, S of a reduced gain (else None)
+        self._rb_map: NDArray[np.float64] | None = None
+        if self._lift is not None and self._project is not None:  # x_r ← S P_ζ T x_r
+            keep = np.setdiff1d(np.arange(gain.n_states), self._rigid_idx)
+            self._rb_map = np.ascontiguousarray(self._project[:, keep] @ self._lift[keep, :])
         # Two [x; Δu; Δy] buffers: a step writes x⁺ into the other one's x (no copy back).
         self._bufs = (np.zeros(n + n_u + n_y), np.zeros(n + n_u + n_y))
         self._views = [(xv, xv[:n], xv[n : n + n_u], xv[n + n_u :], xv[n:], self._bufs[1 - k][:n])
@@ -87,10 +99,14 @@ class WindFilter:
         self._R = np.eye(3)
         # The innovation of each step, ν = Δy − C x (x before the step; C picks block 0's
         # measured states: onboard.consistency), and step_many's outputs [Z; C x]
-        self._sel = measured_state_indices(gain)
+        self._sel = measured_state_indices(gain, lifted=True)
+        self._c: NDArray[np.float64] | None = None  # a reduced gain's C T (n_y, r)
         self.innovation: NDArray[np.float64] | None = None  # the last step's (step, step_ned)
         self.innovations: NDArray[np.float64] | None = None  # step_many's (k, n_y)
-        if self._sel is not None:
+        if self._sel is not None and self._lift is not None:
+            self._c = np.ascontiguousarray(self._lift[self._sel])
+            self._zs_ext = np.ascontiguousarray(np.vstack([self._zs, self._c]))
+        elif self._sel is not None:
             self._zs_ext = np.ascontiguousarray(np.vstack([self._zs, np.eye(n)[self._sel]]))
         else:
             self._zs_ext = self._zs
@@ -102,20 +118,26 @@ class WindFilter:
         self._cur = k
         self._xv, self._x, self._du, self._dy, self._uy, self._x_next = self._views[k]
 
+    def _predict(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """C x: the measured states the filter predicts from its state x (module docstring)."""
+        assert self._sel is not None
+        return x[self._sel] if self._c is None else self._c @ x
+
     @property
     def state(self) -> NDArray[np.float64]:
-        """A copy of the current state x."""
-        return self._x.copy()
+        """A copy of the current state x (a reduced gain's: its lift T x_r, gain.n_states)."""
+        return self._x.copy() if self._lift is None else self._lift @ self._x
 
     def reset(self, x0: ArrayLike | None = None) -> None:
-        """Set the state to ``x0`` (default zeros: the trim point) and the step count to 0."""
+        """Set the state to ``x0`` (default zeros: the trim point; shape (gain.n_states,), a
+        reduced gain projects it: x_r = S x0) and the step count to 0."""
         if x0 is None:
             self._x.fill(0.0)
         else:
             a = np.asarray(x0, dtype=np.float64)
-            if a.shape != self._x.shape:
-                raise ValueError(f"x0 must have shape {self._x.shape}, got {a.shape}")
-            self._x[:] = a
+            if a.shape != (self.gain.n_states,):
+                raise ValueError(f"x0 must have shape {(self.gain.n_states,)}, got {a.shape}")
+            self._x[:] = a if self._project is None else self._project @ a
         self.n_steps = 0
 
     def reset_rigid_body(self) -> None:
@@ -124,12 +146,19 @@ class WindFilter:
         Used at a new straight segment: the perturbations restart about the new nominal track
         while the low-pass wind states (Eq. (19)) carry over.
         """
-        self._x[self._rigid_idx] = 0.0
+        if self._rb_map is None:
+            self._x[self._rigid_idx] = 0.0
+        else:
+            self._x[:] = self._rb_map @ self._x
 
     def seed_states(self, idx: NDArray[np.intp], values: list[float]) -> None:
         """Set the states ``idx`` to ``values`` (a segment's first sample: its measured
-        rigid-body states, issue #14 item 1), the rest kept."""
-        self._x[idx] = values
+        rigid-body states, issue #14 item 1), the rest kept (a reduced gain: in its lift,
+        x_r ← x_r + S[:, idx] (values − T[idx] x_r))."""
+        if self._lift is None or self._project is None:
+            self._x[idx] = values
+        else:
+            self._x += self._project[:, idx] @ (np.asarray(values) - self._lift[idx] @ self._x)
 
     # -- step -----------------------------------------------------------------------------
     def step(self, du: ArrayLike, dy: ArrayLike) -> WindEstimate:
@@ -146,7 +175,7 @@ class WindFilter:
         if not math.isfinite(sum(self._uy.tolist())):
             raise ValueError("filter input has non-finite entries (du or dy)")
         if self._sel is not None:
-            self.innovation = self._dy - self._x[self._sel]
+            self.innovation = self._dy - self._predict(self._x)
         np.matmul(self._m, self._xv, out=self._x_next)  # Φ x + Γ_u Δu + Γ_y Δy, Eq. (42)
         self._use(1 - self._cur)  # x⁺ is the state now
         self.n_steps += 1
@@ -163,7 +192,7 @@ class WindFilter:
         of :meth:`step_ned`: O = [M; S (I ⊗ R) Z_map M], with M = [Φ Γ_u Γ_y] and S scaling
         coefficient j ≥ 1 by √⟨φ_j²⟩, so that one matrix-vector product gives x⁺ and the
         rotated, scaled gPC coefficients of the mean wind."""
-        n, n_p = self.gain.n_states, self._n_p
+        n, n_p = self.gain.n_filter_states, self._n_p
         self._R = R = np.array([[cos_psi, -sin_psi, 0.0], [sin_psi, cos_psi, 0.0], [0.0, 0.0, 1.0]])
         rz = np.einsum("ik,pkn->pin", R, self._zmap.reshape(n_p, N_WIND, n))  # R Z_j, Eq. (41c)
         rz[1:] *= np.sqrt(self.gain.norms[1:])[:, None, None]
@@ -188,7 +217,7 @@ class WindFilter:
             raise ValueError("filter input has non-finite entries (du or dy)")
         self._uy[:] = uy
         if self._sel is not None:
-            self.innovation = self._dy - self._x[self._sel]
+            self.innovation = self._dy - self._predict(self._x)
         o = self._m_out @ self._xv
         n = self._x.shape[0]
         self._x_next[:] = o[:n]
@@ -249,7 +278,7 @@ class WindFilter:
             z[nb * lift :] = xs @ self._zs_ext.T
         if self._sel is not None:
             pred = np.empty((k, r - r_w))
-            pred[0] = x_first[self._sel]
+            pred[0] = self._predict(x_first)
             pred[1:] = z[:-1, r_w:]
             self.innovations = uy[:, self._n_u :] - pred
         z = z[:, :r_w]
@@ -462,8 +491,9 @@ def simulate(
     if dy.shape != (du.shape[0], gain.n_y):
         raise ValueError(f"dy_seq must be ({du.shape[0]}, {gain.n_y}), got {dy.shape}")
     forcing = du @ gain.Gamma_u.T + dy @ gain.Gamma_y.T  # (T, n)
-    x = np.zeros(gain.n_states) if x0 is None else np.array(x0, dtype=np.float64)
-    out = np.empty((du.shape[0], gain.n_states))
+    n = gain.n_filter_states  # (a reduced gain: its own r states)
+    x = np.zeros(n) if x0 is None else np.array(x0, dtype=np.float64)
+    out = np.empty((du.shape[0], n))
     for k in range(du.shape[0]):
         x = gain.Phi @ x + forcing[k]
         out[k] = x

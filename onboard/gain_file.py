@@ -51,6 +51,15 @@ any number of motors: onboard.actuators, which is also what reads the outputs ba
 u = [dT, da, de, dr]. The checksum, its prefix and the signature are version 2's. Maps the
 version 2 form can say are written in it; version 2 files read and step exactly as before.
 
+Schema version 4 (issue #19 item 4) is a reduced-order gain (offline_synth/reduce.py: balanced
+truncation of a full gain): ``Phi`` (r, r), ``Gamma_u`` (r, n_u), ``Gamma_y`` (r, n_y) and ``Z_map``
+(3 N_p, r) act on r states x_r, and two more members map them to the full gPC state and back:
+``lift`` T (n, r), x ≈ T x_r, and ``project`` S (r, n), x_r = S x, S T = I. The metadata key
+``reduced`` holds the order r, ``full_states`` n, the n Hankel singular values ``hsv`` and the
+a-priori bound 2 Σ_{i>r} σ_i (gain_format.reduced_meta_problem); ``block_size``, ``norms`` and
+the names stay the full gain's. ``GainFile.n_states`` is n (the state the runtime sees:
+onboard.filter lifts and projects), ``n_filter_states`` r. Full gains are still written as 3.
+
 Before anything is allocated the reader checks the zip directory (known member names,
 sizes under ``max_bytes`` in total, compression ratio) and every member's ``.npy`` header
 (dtype, shape, size) against the metadata; metadata JSON is limited in size and nesting
@@ -96,12 +105,16 @@ from onboard.gain_format import (
     MAX_META_BYTES,
     MAX_META_DEPTH,
     META_KEY,
+    N_WIND,
+    REDUCED_ARRAYS,
+    REDUCED_SCHEMA_VERSION,
     SCHEMA_VERSION,
     SIGNATURE_KEY,
     _check_schema,
     _directory,
     _fail,
     _header,
+    _header_problem,
     _meta_type_problem,
     _one_line,
     _open_zip,
@@ -116,7 +129,8 @@ from onboard.keys import KEY_BYTES, load_key
 __all__ = [
     "ARRAY_NAMES", "CHECKSUM_KEY", "DEFAULT_MAX_MB", "FLOAT_ARRAYS", "INT_ARRAYS", "KEY_BYTES",
     "MAX_COMPRESSION_RATIO", "MAX_META_BYTES", "MAX_META_DEPTH", "META_KEY", "N_WIND",
-    "SCHEMA_VERSION", "SIGNATURE_KEY", "GainFile", "GainMeta", "InputMap", "MappingError",
+    "REDUCED_ARRAYS", "REDUCED_SCHEMA_VERSION", "SCHEMA_VERSION", "SIGNATURE_KEY", "GainFile",
+    "GainMeta", "InputMap", "MappingError",
     "Surface", "arrays_sha256", "block_rigid_body_indices", "gain_signature",
     "graded_lex_multi_indices", "hermite_norms", "load_gain_key", "mapping_problem",
     "meta_checksum", "names_with_units", "read_gain_file", "synthetic_gain", "write_gain_file",
@@ -124,8 +138,6 @@ __all__ = [
 
 
 _CHECKSUM_PREFIX = b"windgpc gain file v2\0"
-
-N_WIND = 3  # wind components per gPC coefficient (track-frame x, y, z)
 
 
 @dataclass(frozen=True)
@@ -165,6 +177,8 @@ class GainMeta:
     arrays_sha256: str = ""
     """Filled by :func:`write_gain_file`; verified by :func:`read_gain_file`."""
     schema_version: int = SCHEMA_VERSION
+    reduced: Mapping[str, Any] = field(default_factory=dict)
+    """A reduced gain's order, full_states, hsv, bound (module docstring); empty: a full gain."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -177,6 +191,7 @@ class GainMeta:
         )
         object.__setattr__(self, "actuator_mapping", dict(self.actuator_mapping))
         object.__setattr__(self, "regularization", dict(self.regularization))
+        object.__setattr__(self, "reduced", dict(self.reduced))
         for name in ("trim_airspeed_mps", "trim_rho_kgpm3", "rate_hz", "gamma", "gamma_opt"):
             object.__setattr__(self, name, float(getattr(self, name)))
         for name in ("order", "block_size", "schema_version"):
@@ -187,6 +202,8 @@ class GainMeta:
         for k, v in d.items():
             if isinstance(v, tuple):
                 d[k] = list(v)
+        if not d["reduced"]:  # a full gain's metadata is version 3's, byte for byte
+            del d["reduced"]
         return d
 
     @classmethod
@@ -199,7 +216,7 @@ class GainMeta:
         for f in dataclasses.fields(cls):
             if f.name in d:
                 kwargs[f.name] = d[f.name]
-            elif f.default is dataclasses.MISSING:
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise KeyError(f.name)
         return cls(**kwargs)
 
@@ -227,10 +244,13 @@ class GainFile:
     u_trim: NDArray[np.float64]
     meta: GainMeta
     extra: Mapping[str, Any] = field(default_factory=dict)
+    lift: NDArray[np.float64] | None = None  # T (n, r) of a reduced gain (module docstring)
+    project: NDArray[np.float64] | None = None  # S (r, n)
 
     def __post_init__(self) -> None:
-        for name in FLOAT_ARRAYS:
-            object.__setattr__(self, name, _ro_array(getattr(self, name), np.float64))
+        for name in FLOAT_ARRAYS + REDUCED_ARRAYS:
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _ro_array(getattr(self, name), np.float64))
         mi = np.asarray(self.multi_indices)
         if mi.ndim == 2 and mi.size == 0:
             mi = mi.astype(np.int64)
@@ -243,7 +263,18 @@ class GainFile:
     # -- sizes ---------------------------------------------------------------------------
     @property
     def n_states(self) -> int:
+        """The gPC state's size n (block_size · N_p): the state the runtime sees. A reduced gain
+        steps fewer (n_filter_states) and lifts them to these (onboard.filter)."""
+        return int(self.Phi.shape[0] if self.lift is None else self.lift.shape[0])
+
+    @property
+    def n_filter_states(self) -> int:
+        """The states the filter steps: n, or a reduced gain's order r."""
         return int(self.Phi.shape[0])
+
+    @property
+    def is_reduced(self) -> bool:
+        return self.lift is not None
 
     @property
     def n_u(self) -> int:
@@ -269,7 +300,8 @@ class GainFile:
 
     def arrays(self) -> dict[str, NDArray[Any]]:
         """The stored arrays by name (read-only views), without the metadata."""
-        return {name: getattr(self, name) for name in ARRAY_NAMES}
+        names = ARRAY_NAMES + (REDUCED_ARRAYS if self.is_reduced else ())
+        return {name: getattr(self, name) for name in names}
 
 
 def _shape_problem(g: GainFile) -> str | None:
@@ -300,8 +332,22 @@ def _shape_problem(g: GainFile) -> str | None:
     if (g.multi_indices < 0).any():
         return "multi_indices must be non-negative"
     m = g.meta
-    if m.block_size <= 0 or m.block_size * n_p != n:
-        return f"block_size {m.block_size} × N_p {n_p} != n {n}"
+    n_full = g.n_states
+    if m.block_size <= 0 or m.block_size * n_p != n_full:
+        return f"block_size {m.block_size} × N_p {n_p} != n {n_full}"
+    if (g.lift is None) != (g.project is None) or (g.lift is None) != (not m.reduced):
+        return "a reduced gain needs lift, project and the metadata 'reduced' together"
+    if g.lift is not None and g.project is not None:
+        if g.lift.shape != (n_full, n) or g.project.shape != (n, n_full):
+            return f"lift, project must be {(n_full, n)}, {(n, n_full)}: {g.lift.shape}, {g.project.shape}"
+        said = (m.reduced.get("order"), m.reduced.get("full_states"))
+        if said != (n, n_full):
+            return f"metadata 'reduced' says order {said[0]!r} of {said[1]!r}, the arrays {n} of {n_full}"
+        for name in REDUCED_ARRAYS:
+            if not np.isfinite(getattr(g, name)).all():
+                return f"{name} has non-finite entries"
+        if float(np.abs(g.project @ g.lift - np.eye(n)).max()) > 1e-6:  # S T = I
+            return "project @ lift is not the identity"
     if len(m.state_names) != m.block_size or len(m.state_units) != m.block_size:
         return f"state_names/state_units must have block_size={m.block_size} entries"
     if len(m.input_names) != g.Gamma_u.shape[1] or len(m.input_units) != g.Gamma_u.shape[1]:
@@ -379,7 +425,7 @@ def write_gain_file(
         gain.meta,
         arrays_sha256=arrays_sha256(arrays),
         created_utc=gain.meta.created_utc or _now_utc_iso(),
-        schema_version=SCHEMA_VERSION,
+        schema_version=REDUCED_SCHEMA_VERSION if gain.is_reduced else SCHEMA_VERSION,
     )
     doc = meta.to_json_dict()
     doc["extra"] = dict(gain.extra)
@@ -408,30 +454,6 @@ def write_gain_file(
         Path(tmp).unlink(missing_ok=True)
         raise
     return dataclasses.replace(gain, meta=meta)
-
-
-def _header_problem(meta: GainMeta, shapes: Mapping[str, tuple[int, ...]]) -> str | None:
-    """Shapes declared by the .npy headers against the metadata, before any allocation."""
-    norms = shapes["norms"]
-    if len(norms) != 1 or norms[0] == 0:
-        return f"norms must be a non-empty vector, got shape {norms}"
-    n_p = norms[0]
-    bs = meta.block_size
-    if bs <= 0:
-        return f"block_size must be positive, got {bs}"
-    n = bs * n_p
-    n_u, n_y = len(meta.input_names), len(meta.measurement_names)
-    expect = {
-        "Phi": (n, n), "Gamma_u": (n, n_u), "Gamma_y": (n, n_y), "Z_map": (N_WIND * n_p, n),
-        "u_trim": (n_u,), "multi_indices": (n_p, len(meta.uncertain_set)),
-    }
-    for name, shape in expect.items():
-        if shapes[name] != shape:
-            return (f"{name} must have shape {shape} (block_size {bs}, N_p {n_p}, {n_u} inputs, "
-                    f"{n_y} measurements), its header declares {shapes[name]}")
-    if len(shapes["x_trim"]) != 1:
-        return f"x_trim must be a vector, got shape {shapes['x_trim']}"
-    return None
 
 
 def read_gain_file(
@@ -476,7 +498,11 @@ def read_gain_file(
         except (TypeError, ValueError, OverflowError) as exc:
             raise _fail(p, f"bad metadata ({_one_line(exc)})") from exc
         shapes: dict[str, tuple[int, ...]] = {}
-        for name in ARRAY_NAMES:
+        names = ARRAY_NAMES + (REDUCED_ARRAYS if meta.reduced else ())
+        for name in REDUCED_ARRAYS:
+            if name in members and not meta.reduced:
+                raise _fail(p, f"member '{name}' without the metadata key 'reduced'")
+        for name in names:
             if name not in members:
                 raise _fail(p, f"missing array '{name}'")
             shapes[name] = _header(p, zf, members[name], name)[0]
@@ -500,7 +526,7 @@ def read_gain_file(
         elif key is not None:
             raise _fail(p, "schema version 1 cannot be signed (--gain-key requires a signed "
                            "version-2 gain: re-run synth --sign-key)")
-        arrays = {name: _read_member(p, zf, members[name], name) for name in ARRAY_NAMES}
+        arrays = {name: _read_member(p, zf, members[name], name) for name in names}
     if version < 2:
         _warn(f"gain file {p}: warning: schema version 1: the checksum covers the arrays only, "
               "not the metadata (re-write it with this windgpc to cover both)")
@@ -547,10 +573,14 @@ def block_rigid_body_indices(meta: GainMeta, n_p: int) -> NDArray[np.intp]:
     )
 
 
-def measured_state_indices(gain: GainFile) -> NDArray[np.intp] | None:
+def measured_state_indices(gain: GainFile, lifted: bool = False) -> NDArray[np.intp] | None:
     """The block-0 state each measurement of ``gain`` is: C of Eq. (17b) is a selector, the
     airspeed row ΔV_a = Δu_r at trim (offline_synth.augment.measurement_matrix); None when a
-    measurement is not one of the model's states (then the innovations are not available)."""
+    measurement is not one of the model's states (then the innovations are not available),
+    and for a reduced gain unless ``lifted`` (its indices in the lifted state T x_r: a reduced
+    state has no such selector, nor Φ's block 0, which onboard.actuator_check uses)."""
+    if gain.is_reduced and not lifted:
+        return None
     names = list(gain.meta.state_names[: gain.meta.block_size])
     out = []
     for m in gain.meta.measurement_names:

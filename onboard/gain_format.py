@@ -8,6 +8,7 @@ This module imports numpy and the standard library only.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sys
@@ -24,10 +25,16 @@ from onboard.actuators import mapping_problem
 from onboard.errors import GainFileError
 
 SCHEMA_VERSION = 3
-"""Newest schema version this module reads and the one it writes (1: the checksum covers
-the arrays only; 2: a ``checksum`` member covers the metadata too, optional ``signature``;
-3: the actuator mapping may also be the surfaces form of onboard.actuators: per-surface
-limits, mixing, several motors. The checksum and signature are version 2's)."""
+"""The schema version written for a full (not reduced) gain (1: the checksum covers the arrays
+only; 2: a ``checksum`` member covers the metadata too, optional ``signature``; 3: the actuator
+mapping may also be the surfaces form of onboard.actuators: per-surface limits, mixing, several
+motors. The checksum and signature are version 2's)."""
+
+REDUCED_SCHEMA_VERSION = 4
+"""The version of a reduced-order gain (issue #19 item 4: offline_synth/reduce.py), the newest
+this module reads: the members ``lift`` and ``project`` and the metadata key ``reduced``
+(onboard.gain_file). Full gains are still written as version 3, so that older readers keep
+reading them."""
 
 CHECKSUM_KEY = "checksum"
 
@@ -51,9 +58,14 @@ FLOAT_ARRAYS: tuple[str, ...] = ("Phi", "Gamma_u", "Gamma_y", "Z_map", "norms", 
 
 INT_ARRAYS: tuple[str, ...] = ("multi_indices",)
 
+REDUCED_ARRAYS: tuple[str, ...] = ("lift", "project")
+"""The members of a reduced gain only (schema version 4), float64 like FLOAT_ARRAYS."""
+
 ARRAY_NAMES: tuple[str, ...] = tuple(sorted(FLOAT_ARRAYS + INT_ARRAYS))
 
 META_KEY = "meta_json"
+
+N_WIND = 3  # wind components per gPC coefficient (track-frame x, y, z)
 
 _ZIP_MAGIC = b"PK\x03\x04"
 
@@ -94,7 +106,7 @@ def _open_zip(p: Path) -> zipfile.ZipFile:
 
 
 
-_KNOWN_MEMBERS = frozenset((*ARRAY_NAMES, META_KEY, CHECKSUM_KEY, SIGNATURE_KEY))
+_KNOWN_MEMBERS = frozenset((*ARRAY_NAMES, *REDUCED_ARRAYS, META_KEY, CHECKSUM_KEY, SIGNATURE_KEY))
 
 
 
@@ -207,10 +219,10 @@ def _check_schema(p: Path, doc: Mapping[str, Any]) -> int:
     version = doc.get("schema_version")
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
         raise _fail(p, f"bad schema_version {version!r}")
-    if version > SCHEMA_VERSION:
+    if version > REDUCED_SCHEMA_VERSION:
         raise _fail(
             p,
-            f"unknown schema_version {version} (this reader supports up to {SCHEMA_VERSION}); "
+            f"unknown schema_version {version} (this reader supports up to {REDUCED_SCHEMA_VERSION}); "
             "upgrade windgpc",
         )
     return version
@@ -265,6 +277,10 @@ def _meta_type_problem(doc: Mapping[str, Any]) -> str | None:
     for k in ("regularization", "extra"):
         if k in doc and not isinstance(doc[k], dict):
             return f"metadata key '{k}' must be an object"
+    if "reduced" in doc:
+        problem = reduced_meta_problem(doc["reduced"], doc.get("schema_version"))
+        if problem is not None:
+            return problem
     if "actuator_mapping" not in doc:
         return None
     m = doc["actuator_mapping"]
@@ -276,18 +292,106 @@ def _meta_type_problem(doc: Mapping[str, Any]) -> str | None:
 
 
 
+def reduced_meta_problem(red: object, version: object) -> str | None:
+    """First problem of a reduced gain's ``reduced`` metadata (onboard.gain_file), or None:
+    an object with the integers ``order`` (r ≥ 1) and ``full_states`` (n ≥ r), ``hsv`` the
+    n Hankel singular values (finite, ≥ 0, non-increasing) and ``bound`` = 2 Σ_{i>r} σ_i, needing
+    schema version 4."""
+    if not isinstance(red, dict):
+        return "metadata key 'reduced' must be an object"
+    if not (_is_int(version) and version >= REDUCED_SCHEMA_VERSION):  # type: ignore[operator]
+        return f"metadata key 'reduced' needs schema_version {REDUCED_SCHEMA_VERSION}"
+    r, n, hsv, bound = red.get("order"), red.get("full_states"), red.get("hsv"), red.get("bound")
+    if not (_is_int(r) and _is_int(n) and 1 <= r <= n):  # type: ignore[operator]
+        return f"reduced 'order', 'full_states' must be integers, 1 <= order <= full_states: {r!r}, {n!r}"
+    if not (isinstance(hsv, list) and len(hsv) == n and all(_is_num(v) and v >= 0 for v in hsv)):
+        return f"reduced 'hsv' must be {n} finite numbers >= 0"
+    if any(b > a for a, b in itertools.pairwise(hsv)):
+        return "reduced 'hsv' must be non-increasing"
+    if not (isinstance(bound, int | float) and _is_num(bound) and bound >= 0):
+        return "reduced 'bound' must be a finite number >= 0"
+    tail = 2.0 * math.fsum(hsv[r:])
+    if not math.isclose(bound, tail, rel_tol=1e-9, abs_tol=1e-300):
+        return f"reduced 'bound' {bound!r} is not 2 x the dropped Hankel singular values ({tail!r})"
+    return None
+
+
+def _header_problem(meta: Any, shapes: Mapping[str, tuple[int, ...]]) -> str | None:
+    """Shapes declared by the .npy headers against the metadata (an onboard.gain_file.GainMeta),
+    before any allocation."""
+    norms = shapes["norms"]
+    if len(norms) != 1 or norms[0] == 0:
+        return f"norms must be a non-empty vector, got shape {norms}"
+    n_p = norms[0]
+    bs = meta.block_size
+    if bs <= 0:
+        return f"block_size must be positive, got {bs}"
+    n_full = bs * n_p
+    n = int(meta.reduced["order"]) if meta.reduced else n_full
+    n_u, n_y = len(meta.input_names), len(meta.measurement_names)
+    expect = {
+        "Phi": (n, n), "Gamma_u": (n, n_u), "Gamma_y": (n, n_y), "Z_map": (N_WIND * n_p, n),
+        "u_trim": (n_u,), "multi_indices": (n_p, len(meta.uncertain_set)),
+    }
+    if meta.reduced:
+        expect.update(lift=(n_full, n), project=(n, n_full))
+    for name, shape in expect.items():
+        if shapes[name] != shape:
+            return (f"{name} must have shape {shape} (block_size {bs}, N_p {n_p}, {n_u} inputs, "
+                    f"{n_y} measurements), its header declares {shapes[name]}")
+    if len(shapes["x_trim"]) != 1:
+        return f"x_trim must be a vector, got shape {shapes['x_trim']}"
+    return None
+
+
+def _diagonal_blocks(phi: NDArray[np.float64]) -> list[NDArray[np.intp]] | None:
+    """The index sets of the connected components of a sparse Φ's nonzero pattern (Φ is block
+    diagonal in them after a permutation: a structured-route gain, offline_synth/synth.py
+    discretize_by_blocks), when there are several, each at most _EIGVALS_MAX_N; else None.
+    Label propagation with pointer jumping (numpy only)."""
+    n = phi.shape[0]
+    if np.count_nonzero(phi) > n * n // 4:
+        return None
+    rows, cols = np.nonzero(phi)
+    labels = np.arange(n)
+    for _ in range(n):
+        low = np.minimum(labels[rows], labels[cols])
+        new = labels.copy()
+        np.minimum.at(new, rows, low)
+        np.minimum.at(new, cols, low)
+        new = new[new]
+        if np.array_equal(new, labels):
+            break
+        labels = new
+    roots, inverse = np.unique(labels, return_inverse=True)
+    if roots.size < 2:
+        return None
+    order = np.argsort(inverse, kind="stable")
+    blocks = np.split(order, np.cumsum(np.bincount(inverse))[:-1])
+    return blocks if max(b.size for b in blocks) <= _EIGVALS_MAX_N else None
+
+
 def _stability_problem(phi: NDArray[np.float64]) -> str | None:
     """None when the spectral radius ρ(Φ) < 1; else the reason.
 
     Cheapest first: ρ ≤ min(‖Φ‖₁, ‖Φ‖_∞) (O(n²)). Up to ``_EIGVALS_MAX_N`` states
-    ``numpy.linalg.eigvals`` (the shipped 150-state gPC gain: ~8 ms). Larger: Gelfand's
-    bounds by repeated squaring, ρ ≤ ‖Φᵏ‖^(1/k) (stable) and ρ ≥ (|tr Φᵏ|/n)^(1/k) (unstable),
-    k = 2, 4, … 4096 (one n×n product each), and eigvals only if neither decides."""
+    ``numpy.linalg.eigvals`` (the shipped 150-state gPC gain: ~8 ms). Larger and block
+    diagonal after a permutation (_diagonal_blocks: the 22-coefficient MTD gain, 227 blocks of
+    at most 528 states, ~1 s): each block so. Otherwise Gelfand's bounds by repeated squaring,
+    ρ ≤ ‖Φᵏ‖^(1/k) (stable) and ρ ≥ (|tr Φᵏ|/n)^(1/k) (unstable), k = 2, 4, … 4096 (one n×n
+    product each), and eigvals only if neither decides."""
     a = np.abs(phi)
     if min(float(a.sum(axis=0).max()), float(a.sum(axis=1).max())) < 1.0:
         return None
     n = phi.shape[0]
     if n > _EIGVALS_MAX_N:
+        blocks = _diagonal_blocks(phi)
+        if blocks is not None:  # ρ(Φ) = max over the blocks of a block-diagonal Φ (permuted)
+            for idx in blocks:
+                problem = _stability_problem(np.ascontiguousarray(phi[np.ix_(idx, idx)]))
+                if problem is not None:
+                    return problem
+            return None
         m = phi
         log_scale = 0.0
         k = 1
