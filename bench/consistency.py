@@ -10,9 +10,10 @@ with the MTD gain; (b) the matched tlogs replayed with a wrong actuator map (WRO
 negated, two inputs' outputs swapped), gains written to <out>/gains/mtd_wrong_<kind>_va.npz with
 their no-airspeed companion mtd_wrong_<kind>.npz (the runtime finds it by name). A wrong trim is
 not a mismatch (the runtime references the actuators to their running mean): not among them.
-Extra, not a goal: the Rascal110 and Talon flights replayed with their own shipped gains.
+Extra, not a goal: the Rascal110 and Talon flights replayed with their own gains (the shipped
+ones, or those of --own-gains DIR: e.g. copies with refitted consistency bounds).
 
-Scoring (JSON lines v4 of `python -m onboard replay TLOG --jsonl F --summary-json S`): a row with
+Scoring (JSON lines v4 or v5 of `python -m onboard replay TLOG --jsonl F --summary-json S`): a row with
 a filter step carries `checked_s` (filter-step time since the start), `nis_ratio` (max over groups
 of windowed NIS / bound; null while the window is short) and `consistency`; its filter-step time
 is Δchecked_s from the previous such row. Per flight:
@@ -73,7 +74,8 @@ FlightSpec = cal.FlightSpec
 UsageError, CalibrationError = cal.UsageError, cal.CalibrationError
 DATA = REPO / "onboard" / "data"
 MTD_GAIN, MTD_FALLBACK = DATA / "mtd_gpc_va.npz", DATA / "mtd_gpc.npz"
-OWN_GAINS = {"Rascal110": DATA / "rascal110_gpc_va.npz", "Talon": DATA / "talon_gpc_va.npz"}
+OWN_GAIN_FILES = {"Rascal110": "rascal110_gpc_va.npz", "Talon": "talon_gpc_va.npz"}
+OWN_GAINS = {name: DATA / f for name, f in OWN_GAIN_FILES.items()}  # the shipped ones (--own-gains)
 WRONG_KINDS = ("aileron_sign", "elevator_sign", "rudder_sign", "swap_aileron_rudder", "swap_aileron_elevator")
 MATCHED = "mtd"  # the matched kind: the MTD (θ ~ Table 5) with the MTD gain
 DETECT_WITHIN_S = 30.0  # goal: flagged within 30 s of checked time
@@ -120,13 +122,18 @@ def make_wrong_gains(gains_dir: Path) -> dict[str, str]:
     return out
 
 
-def replay_plan(spec: FlightSpec, wrong: Mapping[str, str]) -> list[tuple[str, str, str, str | None]]:
-    """The replays of one flight: (kind, role, gain, the kind of the same tlog's right gain)."""
+Plan = list[tuple[str, str, str, str | None]]
+
+
+def replay_plan(spec: FlightSpec, wrong: Mapping[str, str], own_gains: Mapping[str, str] | None = None
+                ) -> Plan:  # fmt: skip
+    """The replays of one flight: (kind, role, gain, the kind of the same tlog's right gain);
+    own_gains: the JSBSim aircraft's own gains by name (default OWN_GAINS)."""
     if spec.engine == "windgpc":
         return [(MATCHED, "matched", str(MTD_GAIN), None),
                 *((k, "mismatched", g, MATCHED) for k, g in wrong.items())]  # fmt: skip
     name = Path(str(spec.aircraft)).name
-    own = (f"{name.lower()}+own_gain", "extra", str(OWN_GAINS[name]), None)
+    own = (f"{name.lower()}+own_gain", "extra", str((own_gains or OWN_GAINS)[name]), None)
     if name == "Rascal110":
         return [("rascal110+mtd_gain", "mismatched", str(MTD_GAIN), own[0]), own]
     return [own]
@@ -304,7 +311,7 @@ def flight_job(spec: FlightSpec, shared: dict[str, Any]) -> list[dict[str, Any]]
     except (OSError, ValueError) as exc:
         raise CalibrationError(f"cannot read {d / 'truth.csv'}: {exc}") from None
     results = []
-    for kind, role, gain, right in replay_plan(spec, shared["wrong_gains"]):
+    for kind, role, gain, right in replay_plan(spec, shared["wrong_gains"], shared["own_gains"]):
         rd = out / "replays" / kind / spec.name
         wall = replay(d / "flight.tlog", rd, gain, shared["replay_args"], shared["reuse_replays"])
         try:
@@ -554,6 +561,10 @@ _OPTIONS: tuple[tuple[str, dict[str, Any]], ...] = (
                            help="extra `python -m onboard replay` arguments, one shell-quoted string (write "
                            "it with '=': --replay-args=\"--config c.toml\"); not --gain, --jsonl or "
                            "--summary-json (the bench's own)")),
+    ("--own-gains", dict(default=str(DATA), metavar="DIR",
+                         help="where the Rascal110 and Talon gains of the extra rows are (their "
+                         f"{', '.join(OWN_GAIN_FILES.values())} and no-airspeed companions; default "
+                         "onboard/data)")),
     ("--reuse-replays", dict(action="store_true", help="keep the cached replays made with the same "
                              "arguments (default: re-run every replay)")),
     ("--bootstrap", dict(type=int, default=2000, metavar="B",
@@ -597,7 +608,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ff = a.flights_from or [str(REPO / "out" / n / "flights") for n in DEFAULT_FLIGHTS_FROM]
     a.flights_from = [] if ff == ["none"] else [str(Path(x).resolve()) for x in ff if x != "none"]
     a.lowpass_hz = cal._lowpass_hz(str(MTD_GAIN))
-    for name, g in OWN_GAINS.items():
+    own_dir = Path(a.own_gains)
+    a.own_gain_paths = {name: str(own_dir / f) for name, f in OWN_GAIN_FILES.items()}
+    for name, g in a.own_gain_paths.items():
+        if a.jsbsim_seeds and not Path(g).is_file():
+            raise UsageError(f"--own-gains {own_dir}: no {Path(g).name} there")
         if a.jsbsim_seeds and cal._lowpass_hz(str(g)) != a.lowpass_hz:
             raise UsageError(f"{g}: its low-pass cutoff differs from the MTD gain's ({a.lowpass_hz:g} Hz); "
                              f"the {name} truth would not be what both gains track")  # fmt: skip
@@ -618,12 +633,12 @@ def run(a: argparse.Namespace) -> int:
             specs += cal.flight_specs(*common, a.jsbsim_seeds, a.seed_base, a.duration, a.lowpass_hz,
                                   "jsbsim", ac, "jsbsim")  # fmt: skip
     runner = cal._runner(a)
-    n_rep = sum(len(replay_plan(s, wrong)) for s in specs)
+    n_rep = sum(len(replay_plan(s, wrong, a.own_gain_paths)) for s in specs)
     print(f"consistency: {len(specs)} flights of {a.duration:g} s, {n_rep} replays, executor {a.executor}, "
           f"out {out}", flush=True)  # fmt: skip
     shared = {"out": str(out.resolve()), "replay_args": tuple(a.replay_extra),
               "reuse_replays": a.reuse_replays, "wrong_gains": wrong, "flights_from": a.flights_from,
-              "scales": SCALES.tolist()}  # fmt: skip
+              "scales": SCALES.tolist(), "own_gains": a.own_gain_paths}  # fmt: skip
     t0 = time.perf_counter()
     per_flight = cal.run_flights(flight_job, specs, shared, a, runner, "consistency")
     if per_flight is None:
@@ -641,7 +656,8 @@ def run(a: argparse.Namespace) -> int:
         "mismatched_flights": sum(r["role"] == "mismatched" for r in results),
         "scenarios": a.scenarios, "levels": a.levels, "seeds": a.seeds, "jsbsim_seeds": a.jsbsim_seeds,
         "seed_base": a.seed_base, "duration_s": a.duration, "lowpass_hz": a.lowpass_hz,
-        "replay_args": a.replay_extra, "bootstrap": a.bootstrap, "bootstrap_seed": a.bootstrap_seed,
+        "replay_args": a.replay_extra, "own_gains": a.own_gain_paths, "bootstrap": a.bootstrap,
+        "bootstrap_seed": a.bootstrap_seed,
         "wall_s": wall, "flown": len(flown), "replayed": len(replayed),
         "mean_replay_wall_s": float(np.mean([r["replay_wall_s"] for r in replayed])) if replayed else None,
         "rows_with_checked_s": any(r["step_s"] > 0 for r in results),

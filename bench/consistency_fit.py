@@ -8,7 +8,17 @@ the aircraft's, and scored elsewhere (bench/consistency.py, other seeds). The ru
 the largest windowed mean NIS (``nis`` of the JSON lines, version 4, rows with a verdict, i.e.
 ``nis_ratio`` set) over all the flights, times ``--margin`` (default 1.5), rounded up to two
 significant digits; the position group is reported and not judged (``--judge-position`` to fit
-it too).
+it too). The sequential actuator test's bounds (onboard.consistency, per rival map and group):
+the largest CUSUM G of the run (``actuator_max_cusum`` of the replay's summary,
+``replay_summary.json`` beside its ``replay.jsonl``) over the flights, times ``--cusum-margin``
+(default 2.5), at least CUSUM_FLOOR (a group the rival does not reach, whose G stays 0). Why 2.5,
+not the windows' 1.5: a CUSUM's largest value over a flight is heavy-tailed (one gusty stretch
+pushes it up), so the largest of 24 training flights says little about the next 24. Split the
+MTD's 24 training flights in halves at random (2000 splits, 15 rival × group cells that move):
+the largest G of the unseen half exceeds 1.5 × the seen half's in 15 % of the cells and splits,
+2.0 × in 6.6 %, 2.5 × in 3.5 %, 3.0 × in 1.2 %. (The held-out bench, seeds 1000+, at 1.5:
+4 of 24 matched flights flagged, 3.5 % of their time; the largest held-out G was 2.6 × the
+training one, the elevator's rival on the airspeed of a severe-turbulence flight.)
 
 The flights are replays made by bench/calibration.py (its ``<out>/flights/*/replay.jsonl``), e.g.
 the defaults' training set (the MTD in sitl, θ drawn from Table 5, seeds 900–902)::
@@ -42,7 +52,13 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from onboard.consistency import ACTUATOR_KEYS, GAIN_BOUNDS_KEY, GROUP_NAMES  # noqa: E402
+from onboard.consistency import (  # noqa: E402
+    ACTUATOR_KEYS,
+    CUSUM_FLOOR,
+    CUSUM_GROUPS,
+    GAIN_BOUNDS_KEY,
+    GROUP_NAMES,
+)
 
 Z_FLOOR = 0.1  # the actuator z bound when every matched window is below it
 
@@ -78,9 +94,30 @@ def flight_maxima(path: Path) -> dict[str, float | None]:
     return out
 
 
-def fit(replays: Sequence[Path], margin: float, judge_position: bool) -> dict[str, Any]:
+def cusum_maxima(summary_path: Path) -> dict[str, float | None]:
+    """The run's largest CUSUM G per rival map and group (``c:<rival>:<group>``) from a replay's
+    summary JSON; None where the summary has none (no such file, a runtime before the test)."""
+    out: dict[str, float | None] = {f"c:{k}:{g}": None for k in ACTUATOR_KEYS for g in CUSUM_GROUPS}
+    try:
+        con = json.loads(summary_path.read_text())["estimator"]["consistency"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return out
+    mc = con.get("actuator_max_cusum") if isinstance(con, dict) else None
+    for k, row in (mc or {}).items():
+        for g, v in (row or {}).items():
+            if f"c:{k}:{g}" in out and isinstance(v, (int, float)) and math.isfinite(v):
+                out[f"c:{k}:{g}"] = float(v)
+    return out
+
+
+def fit(
+    replays: Sequence[Path], margin: float, judge_position: bool, cusum_margin: float = 2.5
+) -> dict[str, Any]:
     """Per-flight maxima, their maximum, and the bounds (module docstring)."""
-    per = {str(p.parent.name): flight_maxima(p) for p in replays}
+    per = {
+        str(p.parent.name): {**flight_maxima(p), **cusum_maxima(p.parent / "replay_summary.json")}
+        for p in replays
+    }
     worst: dict[str, float | None] = {}
     for g in per[next(iter(per))] if per else ():
         vals = [v for m in per.values() if (v := m[g]) is not None]
@@ -96,7 +133,17 @@ def fit(replays: Sequence[Path], margin: float, judge_position: bool) -> dict[st
     for k in ACTUATOR_KEYS:
         z = worst[f"z:{k}"]
         z_bounds[k] = Z_FLOOR if z is None or z * margin <= Z_FLOOR else round_up(z * margin)
-    return {"flights": per, "max": worst, "margin": margin, "bounds": bounds, "actuator_z_bounds": z_bounds}
+    # the sequential test's: margin × the largest G, at least CUSUM_FLOOR; none when no summary had it
+    c_bounds: dict[str, dict[str, float | None]] | None = None
+    if any(worst.get(f"c:{k}:{g}") is not None for k in ACTUATOR_KEYS for g in CUSUM_GROUPS):
+        c_bounds = {}
+        for k in ACTUATOR_KEYS:
+            c_bounds[k] = {}
+            for g in CUSUM_GROUPS:
+                c = worst.get(f"c:{k}:{g}")
+                c_bounds[k][g] = None if c is None else max(CUSUM_FLOOR, round_up(c * cusum_margin))
+    return {"flights": per, "max": worst, "margin": margin, "bounds": bounds, "actuator_z_bounds": z_bounds,
+            "cusum_margin": cusum_margin, "actuator_cusum_bounds": c_bounds}  # fmt: skip
 
 
 def write_gain(path: Path, bounds: dict[str, float | None]) -> None:
@@ -120,6 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="bench/calibration.py output directories (their flights/*/replay.jsonl)",
     )
     ap.add_argument("--margin", type=float, default=1.5, help="bound = margin × the largest window (1.5)")
+    ap.add_argument("--cusum-margin", type=float, default=2.5,
+                    help="the actuator maps' CUSUM bound = this × the largest G (2.5)")  # fmt: skip
     ap.add_argument("--judge-position", action="store_true", help="fit a bound for the position group too")
     ap.add_argument(
         "--write-gain",
@@ -129,14 +178,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ap.add_argument("--json", metavar="FILE", type=Path, help="also write the fit as JSON")
     a = ap.parse_args(argv)
-    if not (a.margin >= 1.0 and math.isfinite(a.margin)):
-        print("consistency_fit: --margin must be a number >= 1", file=sys.stderr)
+    if not all(m >= 1.0 and math.isfinite(m) for m in (a.margin, a.cusum_margin)):
+        print("consistency_fit: --margin and --cusum-margin must be numbers >= 1", file=sys.stderr)
         return 2
     replays = sorted(p for d in a.dirs for p in Path(d).glob("flights/*/replay.jsonl"))
     if not replays:
         print(f"consistency_fit: no flights/*/replay.jsonl under {', '.join(a.dirs)}", file=sys.stderr)
         return 2
-    res = fit(replays, a.margin, a.judge_position)
+    res = fit(replays, a.margin, a.judge_position, a.cusum_margin)
     if all(res["max"].get(g) is None for g in GROUP_NAMES):
         print(
             "consistency_fit: no row with a verdict (nis_ratio) in the replays: JSON lines "
@@ -145,10 +194,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     for name, m in res["flights"].items():
-        print(f"{name:44s} " + "  ".join(f"{g} {'-' if v is None else f'{v:7.2f}'}" for g, v in m.items()))
+        print(f"{name:44s} " + "  ".join(f"{g} {'-' if v is None else f'{v:7.2f}'}" for g, v in m.items()
+                                          if not g.startswith("c:")))  # fmt: skip
     print(
         f"largest windows ({len(replays)} flights): "
-        + ", ".join(f"{g} {'-' if v is None else f'{v:.2f}'}" for g, v in res["max"].items())
+        + ", ".join(
+            f"{g} {'-' if v is None else f'{v:.2f}'}" for g, v in res["max"].items() if not g.startswith("c:")
+        )
     )
     print("bounds: " + ", ".join(f"{g} {v}" for g, v in res["bounds"].items()))
     zs = res["actuator_z_bounds"]
@@ -156,6 +208,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "actuator maps, largest matched z -> bound: "
         + ", ".join(f"{k} {_f3(res['max'][f'z:{k}'])} -> {b}" for k, b in zs.items())
     )
+    cb = res["actuator_cusum_bounds"]
+    if cb is None:
+        print("actuator maps' sequential test: no replay summary with actuator_max_cusum (not fitted)")
+    else:
+        per = "; ".join(f"{k} " + " ".join(str(cb[k][g]) for g in CUSUM_GROUPS) for k in ACTUATOR_KEYS)
+        print(f"actuator maps' CUSUM bounds ({', '.join(CUSUM_GROUPS)}): {per}")
     print(
         "[estimator] keys: "
         + ", ".join(f"nis_bound_{g} = {0.0 if v is None else v}" for g, v in res["bounds"].items())
@@ -164,7 +222,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         a.json.write_text(json.dumps(res, indent=1) + "\n")
     if a.write_gain:
         try:
-            write_gain(a.write_gain, {**res["bounds"], "actuator_z": res["actuator_z_bounds"]})
+            own: dict[str, Any] = {**res["bounds"], "actuator_z": res["actuator_z_bounds"]}
+            if cb is not None:
+                own["actuator_cusum"] = cb
+            write_gain(a.write_gain, own)
         except Exception as exc:
             print(f"consistency_fit: {a.write_gain}: {exc}", file=sys.stderr)
             return 2

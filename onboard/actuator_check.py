@@ -29,6 +29,19 @@ of the innovations' own covariance: 1 = one standard deviation): a channel that 
 estimate either. A wrong map is reported when z_h > ``actuator_z_bound`` in a decided window
 (onboard.consistency.ConsistencyConfig, whose ``actuator_min_energy`` is the energy above).
 
+The sequential form (onboard.consistency): ½ D_h is the per-step log-likelihood ratio of
+rival h against the map in use for Gaussian innovations with covariance S, so Page's CUSUM of
+it (Page, Biometrika 41 (1954); Basseville & Nikiforov 1993, §2.2) accumulates the evidence
+over all checked time instead of fixed windows, per measurement group b (a wrong elevator shows
+on the airspeed, where the wind states absorb it least, long before the rates)::
+
+    G_{h,b,k} = max(0, G_{h,b,k−1} + D_{h,b,k})                    (G = 0 at the first step)
+
+whose drift is −E under the map in use and +E under the rival: time to trip ≈ bound / Ē.
+The innovations are correlated from step to step, so the bound is not the white-noise one but
+fitted on matched flights (bench/consistency_fit.py). :meth:`ActuatorCheck.run` gives D and E
+per group for both.
+
 numpy only.
 """
 
@@ -85,9 +98,12 @@ class ActuatorCheck:
         """A segment starts: the rivals start where the running filter is (δ_h = 0)."""
         self._delta.fill(0.0)
 
-    def run(self, nu: Array, w: Array, du: Array, ok: NDArray[np.bool_]) -> tuple[Array, Array]:
-        """:meth:`step` of k steps at once: ν (k, n_y), Δu (k, 4) (a step whose ``ok`` is False
-        drives the rivals with Δu = 0); D_h and E_h of each step, (k, K) each."""
+    def run(self, nu: Array, w: Array, du: Array, ok: NDArray[np.bool_],
+            blocks: list[tuple[int, int]]) -> tuple[Array, Array]:  # fmt: skip
+        """:meth:`step` of k steps at once, per measurement group: ν (k, n_y), Δu (k, 4) (a step
+        whose ``ok`` is False drives the rivals with Δu = 0), W block diagonal over ``blocks``
+        (consecutive groups' index ranges [a, b), each b the next a); D_h and E_h of each step and
+        group, (k, B, K) each (W's blocks are the groups': D_h = Σ_b D_{h,b}, E_h = Σ_b E_{h,b})."""
         k = nu.shape[0]
         assert self._b is not None
         forcing = (np.where(ok[:, None], du, 0.0) @ self._b.T).reshape(k, self._k, -1).transpose(0, 2, 1)
@@ -98,10 +114,13 @@ class ActuatorCheck:
             np.matmul(phi, deltas[i], out=deltas[i + 1])
             deltas[i + 1] += forcing[i]
         self._delta = deltas[k].copy()
-        cd = deltas[:k, self._sel, :]
-        wcd = np.einsum("ij,njk->nik", w, cd)
-        e = np.einsum("nik,nik->nk", cd, wcd)
-        d = 2.0 * np.einsum("ni,nik->nk", nu, wcd) - e
+        # the blocks are consecutive groups: one product with W over their span, summed per block
+        lo, hi = blocks[0][0], blocks[-1][1]
+        starts = [a - lo for a, _ in blocks]
+        cd = deltas[:k, self._sel[lo:hi], :]  # C δ_h over the span, (k, m, K)
+        wcd = np.matmul(w[lo:hi, lo:hi], cd)
+        e = np.add.reduceat(cd * wcd, starts, axis=1)
+        d = 2.0 * np.add.reduceat(nu[:, lo:hi, None] * wcd, starts, axis=1) - e
         return d, e
 
     def step(self, nu: Array, w: Array, du: Array) -> tuple[list[float], list[float]]:

@@ -29,7 +29,14 @@ judged: its windowed NIS on matched flights (up to 77) is as large as on mismatc
 
 A wrong actuator sign or channel order can hide from the NIS (the wind states absorb it): the
 rival maps of onboard.actuator_check are tested against the map in use, pairwise, and a rival
-that explains the motion better than it (z above its bound) is a mismatch too.
+that explains the motion better than it is a mismatch too: by a sequential test, Page's CUSUM of
+each rival's per-step log-likelihood ratio per group (attitude, rates, airspeed; onboard.
+actuator_check), accumulated over all checked time across segments (the NIS's steps: from
+``skip_s`` into each segment on), whose ratio to its fitted bound enters the verdict like a
+group's (``actuator_evidence`` of the rows: the largest over the groups); and by the windowed
+z of a full window (z above its bound). The sequential test needs no full window: a wrong map
+whose inputs move is flagged as soon as its evidence passes the bound, where a window test
+waits ``skip_s`` + ``window_s``.
 
 The statistics are summed in chunks of ``update_every_steps`` (25 steps, 0.5 s at 50 Hz): a
 step stores its innovation, a chunk's steps are taken at once (vectorised), and the state a row
@@ -74,6 +81,21 @@ GAIN_BOUNDS_KEY = "consistency_bounds"
 #: The rival actuator maps of onboard.actuator_check, by key (JSON lines' ``actuator_z``).
 ACTUATOR_KEYS = ("aileron_sign", "elevator_sign", "rudder_sign", "swap_aileron_rudder",
                  "swap_aileron_elevator", "swap_elevator_rudder")  # fmt: skip
+#: The groups each rival's CUSUM runs on (onboard.actuator_check; the position is not judged).
+CUSUM_GROUPS = ("attitude", "rates", "airspeed")
+#: The smallest CUSUM bound a fit gives (a group a rival does not reach: its matched G is 0).
+CUSUM_FLOOR = 50.0
+#: The MTD gain's CUSUM bounds (bench/consistency_fit.py on its 24 training flights, seeds 900–902:
+#: 2.5 × the largest G at a chunk's end, rounded up, at least CUSUM_FLOOR; why 2.5: its
+#: docstring), per rival (ACTUATOR_KEYS) and group (CUSUM_GROUPS).
+CUSUM_BOUNDS_MTD: tuple[tuple[float | None, ...], ...] = (
+    (860.0, 26000.0, 50.0),  # aileron sign reversed (largest matched G: 342, 10074, 0)
+    (4200.0, 3800.0, 740.0),  # elevator sign reversed (1662, 1515, 293)
+    (2100.0, 22000.0, 50.0),  # rudder sign reversed (827, 8712, 0)
+    (930.0, 32000.0, 50.0),  # aileron and rudder swapped (369, 12433, 0)
+    (980.0, 29000.0, 680.0),  # aileron and elevator swapped (391, 11349, 270)
+    (4100.0, 33000.0, 770.0),  # elevator and rudder swapped (1613, 12834, 304)
+)
 
 
 @dataclass(frozen=True)
@@ -104,6 +126,10 @@ class ConsistencyConfig:
     # (bench/consistency_fit.py: aileron 0.165, rudder −0.30, the swaps 1.48 / 0.85 / 0.89 at
     # windows of E ≈ 3, elevator 0.234)
     actuator_z_bounds: tuple[float | None, ...] = (0.25, 0.36, 0.1, 2.3, 1.3, 1.4)
+    # the sequential test: per rival map (ACTUATOR_KEYS order) and group (CUSUM_GROUPS order), the
+    # CUSUM G above which the rows are a mismatch (None: not judged): 2.5 × the largest G of the
+    # 24 training flights, at least CUSUM_FLOOR (bench/consistency_fit.py; CUSUM_BOUNDS_MTD)
+    actuator_cusum_bounds: tuple[tuple[float | None, ...], ...] = CUSUM_BOUNDS_MTD
     # the bound_* fields a config or the command line set: a gain's own bounds (for_gain) do
     # not override them
     explicit: frozenset[str] = frozenset()
@@ -133,11 +159,22 @@ class ConsistencyConfig:
             zb = tuple(
                 _bound(own_z.get(k), b) for k, b in zip(ACTUATOR_KEYS, self.actuator_z_bounds, strict=True)
             )
-        if not kw and zb is None:
+        own_c = own.get("actuator_cusum")
+        cb: tuple[tuple[float | None, ...], ...] | None = None
+        if isinstance(own_c, Mapping):
+            cb = tuple(
+                tuple(_bound(row.get(g), d) for g, d in zip(CUSUM_GROUPS, dflt, strict=True))
+                if isinstance(row := own_c.get(k), Mapping)
+                else dflt
+                for k, dflt in zip(ACTUATOR_KEYS, self.actuator_cusum_bounds, strict=True)
+            )
+        if not kw and zb is None and cb is None:
             return self
         src = "gain file" + (" + config" if self.explicit else "")
         if zb is not None:
             kw["actuator_z_bounds"] = zb  # type: ignore[assignment]
+        if cb is not None:
+            kw["actuator_cusum_bounds"] = cb  # type: ignore[assignment]
         return replace(self, bounds_source=src, **kw)  # type: ignore[arg-type]
 
     def bounds(self) -> dict[str, float | None]:
@@ -174,6 +211,8 @@ class ConsistencyState:
     reason: str | None = None
     actuator_z: tuple[float | None, ...] = ()  # per rival map (ACTUATOR_KEYS): z of a decided window
     actuator_energy: tuple[float, ...] = ()  # per rival map: the window's mean E_h (onboard.actuator_check)
+    # per rival map: the sequential test's largest G_{h,b} / bound over the groups (None: not judged)
+    actuator_evidence: tuple[float | None, ...] = ()
 
     def nis_dict(self) -> dict[str, float | None]:
         return dict(zip(GROUP_NAMES, self.nis, strict=True))
@@ -210,6 +249,23 @@ class ConsistencyMonitor:
         # carries the state of the last chunk: the verdict moves every N steps, 0.5 s at 50 Hz).
         # Chunk sums: q_g, e_k·e_{k−1}, e_k² of each group; D_h, E_h of each rival map.
         n_chunk = self._chunk = max(1, int(cfg.update_every_steps))
+        # the sequential test (onboard.actuator_check): G per (group, rival), its largest value at
+        # a chunk's end, the bounds; the groups' index ranges [a, b) (those measured)
+        self._cblocks = [(j, idx[0], idx[-1] + 1) for j, (name, idx) in enumerate(self._groups)
+                         if idx and name in CUSUM_GROUPS]  # fmt: skip
+        nb, k = len(self._cblocks), self._n_act
+        self._cus = np.zeros((nb, k))
+        self.max_cusum = np.zeros((nb, k))
+        cbounds = cfg.actuator_cusum_bounds
+        self._cbound = np.full((nb, k), np.nan)
+        for b, (j, _, _) in enumerate(self._cblocks):
+            ci = CUSUM_GROUPS.index(self._groups[j][0])
+            for h in range(k):
+                v = cbounds[h][ci] if h < len(cbounds) and ci < len(cbounds[h]) else None
+                if v is not None and v > 0:
+                    self._cbound[b, h] = v
+        self._judged_b = np.array([self._bounds[j] is not None for j, _, _ in self._cblocks], dtype=bool)
+        self._ev: list[float | None] | None = None  # _evidence's, of the CUSUMs as they are
         self._width = 3 * ng + 2 * self._n_act
         self._n_ring = max(1, -(-self._n_win // n_chunk))
         self._ring = np.zeros((self._n_ring, self._width))
@@ -226,7 +282,6 @@ class ConsistencyMonitor:
         self._sw2 = 0.0
         self._w: Array | None = None
         self._w_at: float | None = None  # the σ_w² W was made at
-        self._wj: Array | None = None  # W of the judged groups only (the actuator tests')
         self._sd: Array | None = None
         self._lag_model: list[float | None] = [None] * ng
         self._prev_e: Array | None = None  # the standardised innovation of the last used step
@@ -269,6 +324,8 @@ class ConsistencyMonitor:
         self._count = self._pos = self._chunks = 0
         self._prev_e = None
         self._t0 = None
+        self._cus.fill(0.0)
+        self._ev = None
         if self._act is not None:
             self._act.reset()
         self.mismatch = False
@@ -299,6 +356,8 @@ class ConsistencyMonitor:
         self._nb = i + 1
         if self._nb == self._chunk:
             self._flush()
+        if self._state.status == "mismatch":  # (the row this step gives is a mismatch row)
+            self.mismatch_steps += 1
         return self._state
 
     def _flush(self) -> None:
@@ -319,10 +378,14 @@ class ConsistencyMonitor:
         ng = len(GROUPS)
         cols = self._cols
         if self._act is not None:
-            assert self._wj is not None
-            d, e = self._act.run(nu, self._wj, self._du[:n], self._has_du[:n])
-            row[3 * ng : 3 * ng + self._n_act] = d[use].sum(axis=0)
-            row[3 * ng + self._n_act :] = e[use].sum(axis=0)
+            blocks = [(a, b) for _, a, b in self._cblocks]
+            d, e = self._act.run(nu, w, self._du[:n], self._has_du[:n], blocks)
+            # the window's z: the judged groups' sums (W of the judged groups)
+            jb = self._judged_b
+            du, eu = d[use], e[use]
+            row[3 * ng : 3 * ng + self._n_act] = du[:, jb].sum(axis=(0, 1))
+            row[3 * ng + self._n_act :] = eu[:, jb].sum(axis=(0, 1))
+            self._cusum(du)
         used = int(use.sum())
         if used:
             nu_u = nu[use]
@@ -347,6 +410,24 @@ class ConsistencyMonitor:
             self._prev_e = None if not use[-1] else self._prev_e
         self._state = self._make_state(self._verdict())
 
+    def _cusum(self, d: Array) -> None:
+        """The chunk's steps into the CUSUMs (actuator_check's docstring), vectorised: with
+        T_i = Σ_{j≤i} D_j, G_n = T_n − min(−G_0, min_{1≤m≤n} T_m) (Lindley's recursion unrolled)."""
+        if not d.shape[0]:
+            return
+        t = np.cumsum(d, axis=0)
+        self._cus = t[-1] - np.minimum(-self._cus, t.min(axis=0))
+        np.maximum(self.max_cusum, self._cus, out=self.max_cusum)
+        self._ev = None
+
+    def _evidence(self) -> list[float | None]:
+        """Per rival, the largest G / bound over its judged groups (None: none judged); kept
+        until the next chunk."""
+        if self._ev is None:
+            r = np.fmax.reduce(self._cus / self._cbound, axis=0) if self._cus.shape[0] else None
+            self._ev = [None] * self._n_act if r is None else [None if x != x else x for x in r.tolist()]
+        return self._ev
+
     def _weights(self, sigma_w2: float) -> None:
         """S⁻¹ of each group (block diagonal) and √diag S at this turbulence estimate; kept while
         σ_w² stays within 1 % (of itself, or 1e-4 m²/s²) of the one they were made at."""
@@ -361,16 +442,12 @@ class ConsistencyMonitor:
         s_d = np.diag(s)
         n = s.shape[0]
         w = np.zeros((n, n))
-        wj = np.zeros((n, n))
         for j in self._active:
             idx = self._groups[j][1]
             a, b = idx[0], idx[-1] + 1  # (the groups are contiguous)
             w[a:b, a:b] = np.linalg.inv(s[a:b, a:b])
-            if self._bounds[j] is not None:
-                wj[a:b, a:b] = w[a:b, a:b]
             self._lag_model[j] = float(np.mean(lag_d[a:b] / s_d[a:b]))
         self._w = w
-        self._wj = wj
         self._sd = np.sqrt(s_d)
 
     def _push(self, row: Array, used: int) -> None:
@@ -383,28 +460,33 @@ class ConsistencyMonitor:
         self._sum = self._ring.sum(axis=0)
         self._count = int(self._ring_n.sum())
 
-    def _verdict(self) -> tuple[float | None, str | None]:
-        """(ratio, the group that sets it) of the window; (None, None) while checking."""
-        if self._count < self._n_min:
-            return None, None
-        c = self._count
+    def _verdict(self) -> tuple[float | None, str | None, str]:
+        """(ratio, the group that sets it, its test: "nis", "z" or "cusum"); (None, None, "")
+        while checking: the window holds less than ``min_window_s`` and no rival's evidence
+        has passed its bound (the sequential test needs no window)."""
         best: float | None = None
-        which = None
+        which, test = None, ""
+        for h, r in enumerate(self._evidence()):
+            if r is not None and (best is None or r > best):
+                best, which, test = r, f"actuators: {self._act_names[h]}", "cusum"
+        if self._count < self._n_min:
+            return (best, which, test) if best is not None and best > 1.0 else (None, None, "")
+        c = self._count
         for j in self._active:
             b = self._bounds[j]
             if b is None or not b > 0:
                 continue
             r = float(self._sum[j]) / c / b
             if best is None or r > best:
-                best, which = r, self._groups[j][0]
+                best, which, test = r, self._groups[j][0], "nis"
         zbs = self.cfg.actuator_z_bounds
         for h, z in enumerate(self._actuator_z()):
             zb = zbs[h] if h < len(zbs) else None
             if z is not None and zb is not None and zb > 0:
                 r = z / zb
                 if best is None or r > best:
-                    best, which = r, f"actuators: {self._act_names[h]}"
-        return best, which
+                    best, which, test = r, f"actuators: {self._act_names[h]}", "z"
+        return best, which, test
 
     def _actuator_energy(self) -> list[float]:
         """Each rival's mean E_h over the window."""
@@ -427,7 +509,7 @@ class ConsistencyMonitor:
             out.append(float(self._sum[base + h]) / e if e / c >= self.cfg.actuator_min_energy else None)
         return out
 
-    def _make_state(self, verdict: tuple[float | None, str | None] | None) -> ConsistencyState:
+    def _make_state(self, verdict: tuple[float | None, str | None, str] | None) -> ConsistencyState:
         c = self._count
         ng = len(GROUPS)
         nis: list[float | None] = [None] * ng
@@ -445,14 +527,15 @@ class ConsistencyMonitor:
         checked = self.checked_steps * self._period
         az = tuple(self._actuator_z()) if self._n_act else ()
         ae = tuple(self._actuator_energy()) if self._n_act else ()
+        ev = tuple(self._evidence()) if self._n_act else ()
         nt, lt = tuple(nis), tuple(lag)
         if verdict is None or verdict[0] is None:
-            return ConsistencyState(nt, None, window, checked, lt, "checking", None, az, ae)
+            return ConsistencyState(nt, None, window, checked, lt, "checking", None, az, ae, ev)
         for h, z in enumerate(az):
             mz = self.max_actuator_z[h]
             if z is not None and (mz is None or z > mz):
                 self.max_actuator_z[h] = z
-        ratio, which = verdict
+        ratio, which, test = verdict
         assert ratio is not None and which is not None
         if self.max_ratio is None or ratio > self.max_ratio:
             self.max_ratio = ratio
@@ -460,28 +543,43 @@ class ConsistencyMonitor:
             if not self.mismatch:
                 self.trips[which] = self.trips.get(which, 0) + 1
             self.mismatch = True
-            self._reason = self._reason_of(which, nis, az)
+            self._reason = self._reason_of(which, test, nis, az)
         elif ratio < self.cfg.clear_ratio:
             self.mismatch = False
         if not self.mismatch:
-            return ConsistencyState(nt, ratio, window, checked, lt, "consistent", None, az, ae)
-        self.mismatch_steps += 1
+            return ConsistencyState(nt, ratio, window, checked, lt, "consistent", None, az, ae, ev)
         if self.first_mismatch_checked_s is None:
             self.first_mismatch_checked_s = checked
-        return ConsistencyState(nt, ratio, window, checked, lt, "mismatch", self._reason, az, ae)
+        return ConsistencyState(nt, ratio, window, checked, lt, "mismatch", self._reason, az, ae, ev)
 
-    def _reason_of(self, which: str, nis: list[float | None], az: tuple[float | None, ...]) -> str:
-        """The reason a mismatch row carries (the window that tripped it, held while latched)."""
+    def _reason_of(self, which: str, test: str, nis: list[float | None], az: tuple[float | None, ...]) -> str:
+        """The reason a mismatch row carries (the test that tripped it, held while latched)."""
         if which.startswith("actuators: "):
             name = which[len("actuators: ") :]
             h = self._act_names.index(name)
-            z, zb = az[h], self.cfg.actuator_z_bounds[h]
             better = f"{name} fits the motion better"
+            if test == "cusum":
+                with np.errstate(invalid="ignore"):
+                    r = self._cus[:, h] / self._cbound[:, h]
+                b = int(np.nanargmax(r))
+                group = self._groups[self._cblocks[b][0]][0]
+                g, gb = float(self._cus[b, h]), float(self._cbound[b, h])
+                return (f"model mismatch: actuators, {better} (evidence {g:.0f} on the {group} "
+                        f"against bound {gb:g})")  # fmt: skip
+            z, zb = az[h], self.cfg.actuator_z_bounds[h]
             return f"model mismatch: actuators, {better} (z {z:.2f} against bound {zb:g})"
         j = GROUP_NAMES.index(which)
         return f"model mismatch: {which}, NIS {nis[j]:.1f} against bound {self._bounds[j]:g}"
 
     # -- the run's summary ----------------------------------------------------------------
+    def _per_rival_group(self, a: Array) -> dict[str, dict[str, float | None]]:
+        """{rival key: {group: value}} of a (groups × rivals) array (NaN: None)."""
+        return {
+            k: {self._groups[j][0]: (float(a[b, h]) if math.isfinite(a[b, h]) else None)
+                for b, (j, _, _) in enumerate(self._cblocks)}
+            for h, k in enumerate(ACTUATOR_KEYS[: self._n_act])
+        }  # fmt: skip
+
     def _bounds_source(self) -> str:
         """Where the bounds came from: "defaults", "config", "gain file" (+ " + config")."""
         src = self.cfg.bounds_source
@@ -520,6 +618,10 @@ class ConsistencyMonitor:
             "actuator_z_bounds": dict(zip(ACTUATOR_KEYS, self.cfg.actuator_z_bounds, strict=True))
             if self._n_act
             else None,
+            # (to 0.1: the columnar replay's innovations differ from the record path's in the
+            # last digits, and a bound is fitted from these to two significant digits)
+            "actuator_max_cusum": self._per_rival_group(np.round(self.max_cusum, 1)) if self._n_act else None,
+            "actuator_cusum_bounds": self._per_rival_group(self._cbound) if self._n_act else None,
             "trips": dict(self.trips),
         }
         if verdict == "model mismatch":

@@ -1,7 +1,7 @@
 """JSON-lines sink: one JSON object per row, the CSV's numbers plus the covariances.
 
 The version of a line is its set of keys (there is no version key); :func:`parse_jsonl_line`
-reads versions 1, 2, 3 and 4.
+reads versions 1 to 5.
 
 Version 1 keys: ``time_s`` (s since first sample), ``valid`` (bool), ``wind_n``, ``wind_e``,
 ``wind_d`` (m/s, NED), ``var_n``, ``var_e``, ``var_d`` (m²/s², the parametric variance: the
@@ -42,6 +42,11 @@ it, and its mean energy E: onboard.actuator_check; absent when the check does no
 without a filter step (turns, stale streams) and lines of versions 1–3 read back with
 ``consistency`` None.
 
+Version 5 (issue #18, the sequential actuator test): a row with ``actuator_z`` also has
+``actuator_evidence`` (the same keys: each rival map's CUSUM evidence as a fraction of its
+bound, the largest over the groups; above 1 the rows are a mismatch; ``null`` where no group
+is judged). A version-4 line reads back with ``actuator_evidence`` empty.
+
 Non-finite numbers (invalid rows) are written as JSON ``null`` so that every line is strict
 JSON; readers map null back to NaN (:func:`parse_jsonl_line` does; a ``null`` turbulence
 reads back as None). Floats use Python's shortest round-trip text. Each line (a replay: each
@@ -80,7 +85,7 @@ def _matrix(c: np.ndarray) -> list[list[float | None]]:
 
 
 def row_to_json_dict(row: EstimateRow) -> dict[str, Any]:
-    """The JSON object of one row (version 4; the module docstring lists the keys)."""
+    """The JSON object of one row (version 5; the module docstring lists the keys)."""
     w, v = row.wind_ned_mps.tolist(), row.var_ned_m2ps2.tolist()
     cov = _matrix(row.cov_ned)
     total = row.cov_total_ned
@@ -108,12 +113,16 @@ def row_to_json_dict(row: EstimateRow) -> dict[str, Any]:
         if c.actuator_z:
             d["actuator_z"] = {k: _num(x) for k, x in zip(ACTUATOR_KEYS, c.actuator_z, strict=True)}
             d["actuator_energy"] = {k: _num(x) for k, x in zip(ACTUATOR_KEYS, c.actuator_energy, strict=True)}
+            if c.actuator_evidence:
+                d["actuator_evidence"] = {
+                    k: _num(x) for k, x in zip(ACTUATOR_KEYS, c.actuator_evidence, strict=True)
+                }
         d["consistency"] = c.status
     return d
 
 
 def _consistency(d: dict[str, Any]) -> ConsistencyState | None:
-    """A version-4 line's monitor state (None for a line without one)."""
+    """A version-4 or -5 line's monitor state (None for a line without one)."""
     status = d.get("consistency")
     if status is None:
         return None
@@ -123,19 +132,20 @@ def _consistency(d: dict[str, Any]) -> ConsistencyState | None:
         return None if x is None else float(x)
 
     reason = d["reason"] if status == "mismatch" and d["reason"].startswith("model mismatch") else None
-    az, ae = d.get("actuator_z"), d.get("actuator_energy")
+    az, ae, av = d.get("actuator_z"), d.get("actuator_energy"), d.get("actuator_evidence")
     return ConsistencyState(
         nis=tuple(opt(nis.get(g)) for g in GROUP_NAMES), ratio=opt(d.get("nis_ratio")),
         window_s=float(d.get("nis_window_s") or 0.0), checked_s=float(d.get("checked_s") or 0.0),
         lag1=tuple(opt(lag.get(g)) for g in GROUP_NAMES), status=str(status), reason=reason,
         actuator_z=() if not az else tuple(opt(az.get(k)) for k in ACTUATOR_KEYS),
         actuator_energy=() if not ae else tuple(float(ae.get(k) or 0.0) for k in ACTUATOR_KEYS),
+        actuator_evidence=() if not av else tuple(opt(av.get(k)) for k in ACTUATOR_KEYS),
     )  # fmt: skip
 
 
 def parse_jsonl_line(line: str) -> EstimateRow:
     """Inverse of the sink's encoding (null → NaN; a null turbulence → None), for lines of
-    versions 1 to 4 (a line without ``cov_total`` gives ``cov_total_ned`` None, one without
+    versions 1 to 5 (a line without ``cov_total`` gives ``cov_total_ned`` None, one without
     ``consistency`` a row whose ``consistency`` is None)."""
     d = json.loads(line)
 

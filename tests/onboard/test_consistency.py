@@ -177,7 +177,8 @@ def _replay(tlog: Path, gain: Path, tmp: Path) -> tuple[dict[str, Any], list[dic
 def test_wrong_aileron_sign_is_flagged_on_a_sitl_flight(box120_tlog: Path, tmp_path: Path) -> None:
     """The same 120 s sitl flight (θ drawn from Table 5, light turbulence) replayed with the
     shipped gain is "model consistent" (no mismatch row), and with the aileron's sign flipped in
-    the gain's actuator map it is "model mismatch" on the rates: its rows after the verdict are
+    the gain's actuator map it is "model mismatch" (the rates' NIS or the aileron's rival map,
+    whichever passes its bound first, within 30 s of checked time): its rows after the verdict are
     invalid with the reason, the summary line says so, and the JSON lines carry the NIS."""
     summ_ok, rows_ok, err_ok = _replay(box120_tlog, DATA / "mtd_gpc_va.npz", tmp_path)
     con_ok = summ_ok["estimator"]["consistency"]
@@ -191,7 +192,8 @@ def test_wrong_aileron_sign_is_flagged_on_a_sitl_flight(box120_tlog: Path, tmp_p
     summ, rows, err = _replay(box120_tlog, wrong, tmp_path)
     con = summ["estimator"]["consistency"]
     assert con["verdict"] == "model mismatch", con
-    assert con["trips"].get("rates", 0) >= 1
+    # caught by the rates' NIS or, first, by the sequential test of the aileron's rival map
+    assert set(con["trips"]) & {"rates", "actuators: aileron sign reversed"}, con["trips"]
     assert con["first_mismatch_checked_s"] <= 30.0
     bad = [r for r in rows if str(r["reason"]).startswith("model mismatch: ")]
     assert bad and all(not r["valid"] and r["consistency"] == "mismatch" and r["nis_ratio"] > 1 for r in bad)
