@@ -290,6 +290,17 @@ def _scenario_table(summary: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _terms_lines(t: dict[str, Any] | None) -> list[str]:
+    """The report's line on the total covariance's empirical terms (onboard/error_cov.py)."""
+    if not t:
+        return []
+    fit = f" ({t['fit']})" if t.get("fit") else ""
+    return [f"Empirical terms of the total covariance, from the {t['source']}{fit}: "
+            f"a_h {t['floor_h_mps']:g}, "
+            f"b_h {t['floor_h_per_turb']:g}, a_v {t['floor_v_mps']:g} m/s, b_v {t['floor_v_per_turb']:g}, "
+            f"κ_h {t['transient_inflation_h']:g}, κ_v {t['transient_inflation_v']:g}.", ""]  # fmt: skip
+
+
 def report_markdown(rep: dict[str, Any]) -> str:
     """calibration.md from calibration.json's dict."""
     m, summary, goals = rep["meta"], rep["summary"], rep["goals"]
@@ -310,6 +321,7 @@ def report_markdown(rep: dict[str, Any]) -> str:
         f"{m['lowpass_hz']:g} Hz (the gain's cutoff). This run: {m['flown']} flown, "
         f"{m['replayed']} replayed, wall time {m['wall_s']:.0f} s.",
         "",
+        *_terms_lines(m.get("uncertainty_terms")),
         "Every valid row from the first one (no settling cut). Error = estimate − the truth's low-passed "
         "wind. Total σ = sqrt of `cov_total`'s diagonal (n/a: the rows carry none); parametric σ = "
         "sqrt(var_n, var_e, var_d), the gPC part alone. Coverage: the fraction of rows with |error| ≤ kσ "
@@ -527,6 +539,27 @@ def _check_replay_args(text: str) -> tuple[list[str], str | None]:
     return extra, ns.gain
 
 
+def terms_in_use(extra: Sequence[str], gain: str | None) -> dict[str, Any]:
+    """The total covariance's empirical terms the replays use (UncertaintyConfig.for_gain: the
+    replay gain's own, its --config's keys over them, else the MTD's defaults), where they came
+    from (``source``) and, for a gain's own, its fit (``fit``: the gain's record)."""
+    from onboard.cli import build_parser as onboard_parser
+    from onboard.cli import load_gain
+    from onboard.config import estimator_config, load_config
+    from onboard.error_cov import GAIN_TERMS_KEY
+    from onboard.errors import OnboardError
+
+    ns = onboard_parser().parse_args(["replay", "flight.tlog", *extra])
+    try:
+        g = load_gain(gain)
+        u = estimator_config(load_config(ns.config).estimator).uncertainty.for_gain(g)
+    except OnboardError as exc:
+        raise UsageError(f"--replay-args: {exc}") from None
+    own = g.extra.get(GAIN_TERMS_KEY)
+    fit = own.get("source") if isinstance(own, dict) else None
+    return {**u.terms(), "source": u.terms_source, "fit": fit}
+
+
 def _lowpass_hz(gain: str | None) -> float:
     """The low-pass cutoff the replay gain was synthesised with (synth_config.augment)."""
     from onboard.cli import load_gain
@@ -571,6 +604,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         gain = _shipped_gain(a.aircraft)
         a.replay_extra = [*a.replay_extra, "--gain", gain]
     a.lowpass_hz = _lowpass_hz(gain)
+    a.terms = terms_in_use(a.replay_extra, gain)
     return a
 
 
@@ -679,6 +713,7 @@ def run(a: argparse.Namespace) -> int:
         "replayed": len(replayed),
         "mean_replay_wall_s": float(np.mean([r["replay_wall_s"] for r in replayed])) if replayed else None,
         "total_sigma_in_rows": any(r["has_total_sigma"] for r in results),
+        "uncertainty_terms": a.terms,
     }  # fmt: skip
     per_flight = list(results)  # with each flight's sums (study.calibration.flight_sums): re-summarizable
     rep = _json_ready({"format": "windgpc-calibration/1", "meta": meta, "summary": summary, "goals": goals,

@@ -82,6 +82,12 @@ working directory. Layout (see ``deploy/onboard.example.toml``)::
                                           # below this ("converging: ..." rows otherwise; issue #14)
     convergence_gate = true               # false: no such gate (rows valid as soon as the filter runs)
     prior_wind_sigma_mps = 10.0           # 1-sigma of the unknown wind at the start (per axis)
+    floor_h_mps = 0.021                   # the total covariance's empirical terms (onboard/error_cov.py):
+    floor_h_per_turb = 0.036              # model-error floor a_h, b_h, a_v, b_v and transient
+    floor_v_mps = 0.019                   # inflation; the defaults shown are the MTD's; a gain
+    floor_v_per_turb = 0.44               # carrying its own (extra["uncertainty_terms"],
+    transient_inflation_h = 1.5           # bench/uncertainty_fit.py) uses them unless a key here
+    transient_inflation_v = 0.38          # is set (each key wins on its own; 0 allowed)
     consistency_check = true              # false: no model-consistency verdict (issue #18)
     consistency_window_s = 20.0           # the windowed NIS's window of straight-flight time
     consistency_invalidate = true         # false: a mismatch is reported, its rows stay valid
@@ -201,6 +207,12 @@ class EstimatorSettings:
     converged_sigma_h_mps: float | None = None
     convergence_gate: bool | None = None
     prior_wind_sigma_mps: float | None = None
+    floor_h_mps: float | None = None
+    floor_h_per_turb: float | None = None
+    floor_v_mps: float | None = None
+    floor_v_per_turb: float | None = None
+    transient_inflation_h: float | None = None
+    transient_inflation_v: float | None = None
     consistency_check: bool | None = None
     consistency_window_s: float | None = None
     consistency_invalidate: bool | None = None
@@ -258,6 +270,13 @@ ESTIMATOR_RANGES: dict[str, tuple[float, float, str]] = {
     "airspeed_blend_s": (0.0, 60.0, " s"),
     "converged_sigma_h_mps": (0.0, 100.0, " m/s"),
     "prior_wind_sigma_mps": (0.0, 100.0, " m/s"),
+    # the empirical terms (onboard.error_cov.TERM_LIMITS, the same caps as a gain's): 0 allowed
+    "floor_h_mps": (-1e-9, 10.0, " m/s"),
+    "floor_h_per_turb": (-1e-9, 10.0, ""),
+    "floor_v_mps": (-1e-9, 10.0, " m/s"),
+    "floor_v_per_turb": (-1e-9, 10.0, ""),
+    "transient_inflation_h": (-1e-9, 100.0, ""),
+    "transient_inflation_v": (-1e-9, 100.0, ""),
     "consistency_window_s": (5.0, 600.0, " s"),
     "nis_bound_attitude": (-1e-9, 1e9, ""),
     "nis_bound_rates": (-1e-9, 1e9, ""),
@@ -487,7 +506,9 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
         "settle_s": ("settle_s", float),
     }
     health_keys = ("min_rate_fraction", "max_link_fault_fraction", "rate_window_s")
-    unc_keys = ("converged_sigma_h_mps", "convergence_gate", "prior_wind_sigma_mps")
+    unc_keys = ("converged_sigma_h_mps", "convergence_gate", "prior_wind_sigma_mps", "floor_h_mps",
+                "floor_h_per_turb", "floor_v_mps", "floor_v_per_turb", "transient_inflation_h",
+                "transient_inflation_v")  # fmt: skip
     con_keys = {"consistency_check": "enabled", "consistency_window_s": "window_s",
                 "consistency_invalidate": "invalidate", "nis_bound_attitude": "bound_attitude",
                 "nis_bound_rates": "bound_rates", "nis_bound_airspeed": "bound_airspeed",
@@ -523,6 +544,11 @@ def estimator_config(s: EstimatorSettings) -> EstimatorConfig:
         unc = dataclasses.replace(unc, prior_wind_sigma_mps=float(unc_kw["prior_wind_sigma_mps"]))
     if not gate_on:
         unc = dataclasses.replace(unc, converged_sigma_h_mps=None)
+    from onboard.error_cov import TERM_NAMES
+
+    terms: dict[str, Any] = {k: float(unc_kw[k]) for k in TERM_NAMES if k in unc_kw}
+    if terms:  # the keys set here win over a gain's own terms (UncertaintyConfig.for_gain)
+        unc = dataclasses.replace(unc, explicit=frozenset(terms), terms_source="config", **terms)
     from onboard.consistency import ConsistencyConfig
 
     con_kw["explicit"] = frozenset(k for k in con_kw if k.startswith("bound_"))

@@ -16,8 +16,8 @@ restart from the prior, where it may dip to about 0.95 of the exact value betwee
 a step costs a counter. Two more approximations: the Dryden gust states s are not rotated at a
 segment start (the gust field is isotropic horizontally; their cross-covariance with the
 carried wind error is what is lost), and a gain larger than ``max_states`` gets no error model
-(its rows carry no total covariance and are not gated: a filter that large belongs to issue
-#19's reduced-order form).
+(its rows carry no total covariance and are not gated; a reduced gain of a filter over
+``max_states`` gets none either: its ``n_states`` is the full count).
 K = diag(κ_h, κ_h, κ_v) (``transient_inflation_h``, ``_v``) and the floor are the empirical
 terms:
 
@@ -28,7 +28,11 @@ of all valid rows in moderate turbulence held ≤ 0.42 m/s, no component's ±2σ
 64 training flights of 180 s (`passes` and `box`, seeds 900-907, θ drawn from Table 5, none to
 severe turbulence, mean winds drawn) that the calibration bench (bench/calibration.py, seeds
 1000+) does not fly: K = diag(1.50, 1.50, 0.38), a_h = 0.021, b_h = 0.036, a_v = 0.019 m/s,
-b_v = 0.44 (per m/s of σ_w).
+b_v = 0.44 (per m/s of σ_w). Those are the MTD's: a gain may carry its own, fitted the same way
+on training flights of its aircraft (bench/uncertainty_fit.py), in its metadata's ``extra`` key
+``uncertainty_terms`` (UncertaintyConfig.for_gain: the six names above, numbers >= 0, and an
+optional ``source`` string; anything else is refused, GainFileError); an explicit config key
+(``[estimator]`` floor_h_mps ... transient_inflation_v, onboard.config) wins over the gain's.
 
 (the θ bias beyond the gain's own gPC variance, the actuator and pitch-trim referencing of the
 vertical, and the ZOH/Galerkin residuals the error model drops). The row's total covariance is
@@ -48,12 +52,15 @@ Events, all from onboard.estimator:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from onboard.error_model import ErrorModel, SensorNoiseModel, build_error_model, lowpass_cutoff_hz
+from onboard.errors import GainFileError
 from onboard.gain_file import GainFile
 from onboard.turbulence import TurbulenceConfig
 
@@ -64,11 +71,25 @@ Array = NDArray[np.float64]
 _MODELS: dict[tuple[object, ...], ErrorModel] = {}
 _MAX_MODELS = 16
 _ALT_STEP = math.log(1.25)  # altitude buckets: ±12 % in the Dryden lengths
+#: The gain metadata's ``extra`` key for its own empirical terms (UncertaintyConfig.for_gain).
+GAIN_TERMS_KEY = "uncertainty_terms"
+#: The empirical terms (module docstring), each with the largest value a gain may carry: a floor
+#: of 10 m/s or an inflation of 100 is no longer a model-error term but a broken fit.
+TERM_LIMITS: dict[str, float] = {
+    "floor_h_mps": 10.0,  # a_h, m/s
+    "floor_h_per_turb": 10.0,  # b_h, per m/s of σ_w
+    "floor_v_mps": 10.0,  # a_v, m/s
+    "floor_v_per_turb": 10.0,  # b_v
+    "transient_inflation_h": 100.0,  # κ_h
+    "transient_inflation_v": 100.0,  # κ_v
+}
+TERM_NAMES = tuple(TERM_LIMITS)
 
 
 @dataclass(frozen=True)
 class UncertaintyConfig:
-    """The total covariance's settings (module docstring). Defaults: bench/calibration.py."""
+    """The total covariance's settings (module docstring). The empirical terms' defaults are the
+    MTD's (fitted for bench/calibration.py's flights); a gain may carry its own (for_gain)."""
 
     noise: SensorNoiseModel = field(default_factory=SensorNoiseModel)
     turbulence: TurbulenceConfig = field(default_factory=TurbulenceConfig)
@@ -89,6 +110,56 @@ class UncertaintyConfig:
     converged_sigma_h_mps: float | None = 1.0
     altitude_m: float | None = None  # Dryden lengths at this height; None: above the local origin
     max_states: int = 1200  # larger gains: no total covariance (O(n³) at the first segment)
+    # the TERM_NAMES a config or the command line set: a gain's own terms (for_gain) do not
+    # override them
+    explicit: frozenset[str] = frozenset()
+    terms_source: str = "defaults"  # "defaults", "config", "gain file", "gain file + config"
+
+    def terms(self) -> dict[str, float]:
+        """The empirical terms in use, by TERM_NAMES."""
+        return {k: float(getattr(self, k)) for k in TERM_NAMES}
+
+    def for_gain(self, gain: GainFile) -> UncertaintyConfig:
+        """These settings with the gain's own empirical terms (its metadata's ``extra`` key
+        ``uncertainty_terms``: every TERM_NAMES number, fitted on flights of its aircraft by
+        bench/uncertainty_fit.py, and an optional ``source`` string) for each term the config did
+        not set. A gain without the key keeps these settings. A malformed entry (not an object,
+        a term missing, unknown, not a number, negative, not finite or above its TERM_LIMITS)
+        is refused: GainFileError, one line (exit 3). Unlike the consistency bounds, which a
+        malformed entry leaves at their defaults, a wrong error bar is not a safe fallback."""
+        own = gain_terms(gain.extra, gain.meta.airframe_name)
+        src = "config" if self.explicit else "defaults"
+        if own is None:
+            return self if self.terms_source == src else replace(self, terms_source=src)
+        kw: dict[str, Any] = {k: v for k, v in own.items() if k not in self.explicit}
+        return replace(self, terms_source="gain file" + (" + config" if self.explicit else ""), **kw)
+
+
+def gain_terms(extra: Mapping[str, object], airframe: str) -> dict[str, float] | None:
+    """The six terms of a gain metadata's ``extra[GAIN_TERMS_KEY]`` (None: it has none),
+    checked (UncertaintyConfig.for_gain); GainFileError naming the problem otherwise."""
+    if GAIN_TERMS_KEY not in extra:
+        return None
+    own = extra[GAIN_TERMS_KEY]
+    where = f"gain ({airframe}) metadata extra['{GAIN_TERMS_KEY}']"
+    if not isinstance(own, Mapping):
+        raise GainFileError(f"{where}: must be an object, got {type(own).__name__}")
+    unknown = sorted(str(k) for k in own if k not in TERM_LIMITS and k != "source")
+    if unknown:
+        raise GainFileError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(TERM_NAMES)}, source)")
+    missing = [k for k in TERM_NAMES if k not in own]
+    if missing:
+        raise GainFileError(f"{where}: missing {missing[0]!r}")
+    if not isinstance(own.get("source", ""), str):
+        raise GainFileError(f"{where}: 'source' must be a string")
+    out: dict[str, float] = {}
+    for k, hi in TERM_LIMITS.items():
+        v = own[k]
+        ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= hi
+        if not ok:
+            raise GainFileError(f"{where}: {k!r} must be a number in [0, {hi:g}], got {v!r}")
+        out[k] = float(v)  # type: ignore[arg-type]
+    return out
 
 
 def model_for(gain: GainFile, cfg: UncertaintyConfig, altitude_m: float) -> ErrorModel:
@@ -113,7 +184,7 @@ class ErrorCovariance:
 
     def __init__(self, gain: GainFile, cfg: UncertaintyConfig) -> None:
         self.gain = gain
-        self.cfg = cfg
+        self.cfg = cfg = cfg.for_gain(gain)  # the gain's own empirical terms, unless configured
         self.available = gain.n_states <= cfg.max_states
         self._model: ErrorModel | None = None
         self._p_s: Array | None = None  # P at the segment's start (None: from the prior next)
@@ -130,6 +201,12 @@ class ErrorCovariance:
         kh, kv = cfg.transient_inflation_h, cfg.transient_inflation_v
         self._k_diag = np.array([kh, kh, kv])
         self.sigma_h_mps = math.inf
+
+    def summary(self) -> dict[str, object]:
+        """The run summary's view: the empirical terms in use and where they came from."""
+        own = self.gain.extra.get(GAIN_TERMS_KEY)
+        fitted = own.get("source") if isinstance(own, Mapping) else None
+        return {"terms": self.cfg.terms(), "terms_source": self.cfg.terms_source, "gain_terms_fit": fitted}
 
     @property
     def model(self) -> ErrorModel | None:

@@ -281,6 +281,10 @@ class Estimator:
             out["airspeed"] = {**pair.summary(self.period_s), "status_steps": dict(self.airspeed_steps)}
         m = self.gain.meta
         out["consistency"] = self.consistency.summary(self.gain_label, m.airframe_name)
+        unc: dict[str, object] = dict(self._cov.summary())  # the total covariance's empirical terms
+        if self._cov_na is not None:
+            unc["fallback"] = self._cov_na.summary()
+        out["uncertainty"] = unc
         return out
 
     # ------------------------------------------------------------------ reboots
