@@ -58,9 +58,11 @@ from onboard.consistency import (  # noqa: E402
     CUSUM_GROUPS,
     GAIN_BOUNDS_KEY,
     GROUP_NAMES,
+    ConsistencyConfig,
 )
 
 Z_FLOOR = 0.1  # the actuator z bound when every matched window is below it
+MIN_WINDOW_S = ConsistencyConfig().min_window_s  # the monitor judges the NIS from this window on
 
 
 def _f3(v: float | None) -> str:
@@ -85,7 +87,10 @@ def flight_maxima(path: Path) -> dict[str, float | None]:
             d = json.loads(line)
             if d.get("nis_ratio") is None:
                 continue
-            vals = [(g, v) for g, v in (d.get("nis") or {}).items() if g in out]
+            # A row can carry a verdict before its window holds min_window_s (the sequential
+            # test's, which needs no window); its NIS is not judged then, so it is not fitted.
+            judged = float(d.get("nis_window_s") or 0.0) >= MIN_WINDOW_S - 1e-9
+            vals = [(g, v) for g, v in (d.get("nis") or {}).items() if g in out and judged]
             vals += [(f"z:{k}", z) for k, z in (d.get("actuator_z") or {}).items()]
             for g, v in vals:
                 if v is not None:

@@ -275,3 +275,17 @@ def test_fitted_bounds_written_into_a_gain_are_read_back(nominal_va: GainFile, t
     c = ConsistencyConfig().for_gain(read_gain_file(p).extra)
     assert c.actuator_cusum_bounds == tuple((100.0 + i,) * 3 for i in range(len(ACTUATOR_KEYS)))
     assert c.bound_rates == 40.0
+
+
+def test_fit_leaves_out_the_nis_of_windows_the_monitor_does_not_judge(tmp_path: Path) -> None:
+    """A row can carry a verdict (the sequential test's) before its window holds min_window_s;
+    its NIS is not judged then (ConsistencyMonitor._verdict), so the fit must not take it:
+    bound = 1.5 × the largest NIS of the judged rows only (1.5 × 4 = 6.0, not 1.5 × 100)."""
+    fit = _fit_module()
+    d = tmp_path / "flights" / "f0"
+    d.mkdir(parents=True)
+    rows = [{"time_s": 1.0, "nis": {"attitude": 100.0}, "nis_ratio": 1.5, "nis_window_s": 3.0},
+            {"time_s": 30.0, "nis": {"attitude": 4.0}, "nis_ratio": 0.5, "nis_window_s": 20.0}]  # fmt: skip
+    (d / "replay.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    res = fit.fit([d / "replay.jsonl"], 1.5, False, 2.5)
+    assert res["max"]["attitude"] == 4.0 and res["bounds"]["attitude"] == 6.0
