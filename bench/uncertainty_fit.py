@@ -96,26 +96,16 @@ def config_text(terms: dict[str, float], gate: bool) -> str:
     return "\n".join([*lines, *(f"{k} = {terms[k]!r}" for k in TERM_NAMES)]) + "\n"
 
 
+def _replay_tlog(d: Path, jl: Path, summ: Path, gain: str, config: str) -> None:
+    """`python -m onboard replay` of the flight in ``d`` (``gain``, ``config``) into ``jl``, ``summ``."""
+    cmd = [cal.PY, "-m", "onboard", "replay", str(d / "flight.tlog"), "--jsonl", str(jl),
+           "--summary-json", str(summ), "--gain", gain, "--config", config]  # fmt: skip
+    cal._run(cmd, f"onboard replay {d.name}")
+
+
 def _replay(d: Path, tag: str, shared: dict[str, Any]) -> RowTable:
     jl, summ = d / f"fit_{tag}.jsonl", d / f"fit_{tag}_summary.json"
-    cal._run(
-        [
-            cal.PY,
-            "-m",
-            "onboard",
-            "replay",
-            str(d / "flight.tlog"),
-            "--jsonl",
-            str(jl),
-            "--summary-json",
-            str(summ),
-            "--gain",
-            shared["gain"],
-            "--config",
-            shared["configs"][tag],
-        ],
-        f"onboard replay {d.name}",
-    )
+    _replay_tlog(d, jl, summ, shared["gain"], shared["configs"][tag])
     first = float((json.loads(summ.read_text()).get("estimator") or {}).get("first_sample_boot_s") or 0.0)
     table = read_jsonl_rows(jl, first)
     jl.unlink()  # (15 MB a replay: the arrays below are what is kept)
@@ -496,24 +486,7 @@ def _verify_job(name: str, shared: dict[str, Any]) -> dict[str, float]:
 
     d = Path(shared["out"]) / "flights" / name
     jl, summ = d / "fit_check.jsonl", d / "fit_check_summary.json"
-    cal._run(
-        [
-            cal.PY,
-            "-m",
-            "onboard",
-            "replay",
-            str(d / "flight.tlog"),
-            "--jsonl",
-            str(jl),
-            "--summary-json",
-            str(summ),
-            "--gain",
-            shared["gain"],
-            "--config",
-            shared["config"],
-        ],
-        f"onboard replay {d.name}",
-    )
+    _replay_tlog(d, jl, summ, shared["gain"], shared["config"])
     t = read(jl, 0.0)
     jl.unlink()
     with np.load(d / "fit_arrays.npz", allow_pickle=False) as z:

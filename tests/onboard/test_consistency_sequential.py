@@ -18,9 +18,7 @@ Sources of the expected values:
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -39,6 +37,7 @@ from onboard.consistency import (
 from onboard.error_cov import UncertaintyConfig, model_for
 from onboard.error_model import InnovationModel
 from onboard.gain_file import GainFile, measured_state_indices, read_gain_file
+from tests.bench_scripts import load_bench
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "onboard" / "data"
@@ -227,14 +226,7 @@ def test_jsonl_v5_carries_the_evidence_and_v4_lines_still_read(
 
 
 def _fit_module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "bench_consistency_fit", REPO / "bench" / "consistency_fit.py"
-    )
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("consistency_fit")
 
 
 def test_fit_takes_the_cusum_bounds_from_the_replay_summaries(tmp_path: Path) -> None:

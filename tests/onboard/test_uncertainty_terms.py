@@ -32,6 +32,7 @@ from onboard.config import estimator_config, load_config
 from onboard.error_cov import GAIN_TERMS_KEY, TERM_NAMES, ErrorCovariance, UncertaintyConfig, gain_terms
 from onboard.errors import ConfigError, GainFileError
 from onboard.gain_file import GainFile, read_gain_file, write_gain_file
+from tests.bench_scripts import load_bench
 from tests.onboard import test_pipeline as tp
 from tests.onboard.test_pipeline import make_flight
 
@@ -53,14 +54,7 @@ PSI = 0.4  # the segment's heading (rad)
 
 
 def _bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "bench_uncertainty_fit", REPO / "bench" / "uncertainty_fit.py"
-    )
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("uncertainty_fit")
 
 
 @pytest.fixture(scope="module")

@@ -23,31 +23,20 @@ Expected values and their sources:
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import re
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
 
 from offline_synth.jsbsim.model import DATA_ROOT
+from tests.bench_scripts import load_bench
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _bench(name: str) -> ModuleType:
-    """A bench script as a module (bench/ is not a package; as tests/study does)."""
-    if str(REPO) not in sys.path:
-        sys.path.insert(0, str(REPO))
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", REPO / "bench" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+_bench = load_bench
 
 
 SOURCES = _bench("jsbsim_error_sources")

@@ -8,9 +8,7 @@ sitl/engine_jsbsim.py sidecar_meta_jsbsim: less "home" only).
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from dataclasses import asdict
 from pathlib import Path
 from types import ModuleType
@@ -19,17 +17,13 @@ from typing import Any
 import pytest
 
 from sitl.scenario import ENGINE_FIELDS, FlightConfig
+from tests.bench_scripts import load_bench
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def _bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_calibration", REPO / "bench" / "calibration.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up by name
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("calibration")
 
 
 cal = _bench()

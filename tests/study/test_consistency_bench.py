@@ -5,9 +5,7 @@ wrong actuator maps. Nothing is flown or replayed; every expected value is in cl
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
@@ -16,17 +14,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.bench_scripts import load_bench
+
 REPO = Path(__file__).resolve().parents[2]
 DT = 0.25  # s per filter step: a binary fraction, so that sums of steps are exact
 
 
 def _bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_consistency", REPO / "bench" / "consistency.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up by name
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("consistency")
 
 
 cb = _bench()
