@@ -35,35 +35,17 @@ import scipy.sparse as sp
 
 from offline_synth.errors import SynthesisError
 from offline_synth.hinf.problem import FloatArray
-from offline_synth.hinf.structured import Anderson, KroneckerProblem
+from offline_synth.hinf.structured import Anderson, Block0, KroneckerProblem
 
 _CHUNK_BYTES = 64 * 2**20  # working set of one column chunk of the coupling products
 
 
-class KronOps:
+class KronOps(Block0):
     """Blockwise application of a (regularized, scaled) KroneckerProblem's matrices."""
 
     def __init__(self, kp: KroneckerProblem) -> None:
-        self.n_p, self.nb = kp.n_terms, kp.block_size
+        super().__init__(kp, "iterative")
         self.n = self.n_p * self.nb
-        R0 = kp.F0 @ kp.F0.T
-        try:
-            c = sla.cho_factor(R0)
-        except np.linalg.LinAlgError:
-            raise SynthesisError("iterative Riccati: R0 = F0 F0' is singular; use eps_reg > 0") from None
-        R0inv = sla.cho_solve(c, np.eye(R0.shape[0]))
-        R0inv = 0.5 * (R0inv + R0inv.T)
-        S0 = kp.G0 @ kp.F0.T
-        self.At0 = kp.A0 - S0 @ R0inv @ kp.C0
-        Qt0 = kp.G0 @ kp.G0.T - S0 @ R0inv @ S0.T
-        self.Qt0 = 0.5 * (Qt0 + Qt0.T)
-        self.S0Rinv = S0 @ R0inv
-        self.CtRinv0 = kp.C0.T @ R0inv
-        self.CtRih0 = kp.C0.T @ np.linalg.cholesky(R0inv)  # C0' R0^-1/2
-        self.W0 = self.CtRih0 @ self.CtRih0.T
-        self.LL0 = kp.L0.T @ kp.L0
-        self.L0t = np.ascontiguousarray(kp.L0.T)
-        self.w = np.asarray(kp.out_weights, dtype=np.float64)
         self.sqrt_w = np.sqrt(self.w)
         U_cols, V_cols, spans, mats = [], [], [], []
         start = 0

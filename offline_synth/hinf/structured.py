@@ -224,29 +224,39 @@ def scaled(kp: KroneckerProblem, t: FloatArray) -> KroneckerProblem:
     )
 
 
-class _Operators:
-    """Blockwise application of the Kronecker-structured matrices to dense n x n iterates."""
+class Block0:
+    """The nominal block's matrices of the Riccati residual, the cross term removed (riccati.py):
+    with R0 = F0 F0', S0 = G0 F0', At0 = A0 - S0 R0^-1 C0, Qt0 = G0 G0' - S0 R0^-1 S0',
+    W0 = C0' R0^-1 C0 (= CtRih0 CtRih0', CtRih0 = C0' R0^-1/2), LL0 = L0' L0. Shared by this
+    route's _Operators and hinf/iterative.KronOps."""
 
-    def __init__(self, kp: KroneckerProblem) -> None:
+    def __init__(self, kp: KroneckerProblem, route: str) -> None:
         self.n_p, self.nb = kp.n_terms, kp.block_size
         R0 = kp.F0 @ kp.F0.T
         try:
             c = sla.cho_factor(R0)
         except np.linalg.LinAlgError:
-            raise SynthesisError("structured Riccati: R0 = F0 F0' is singular; use eps_reg > 0") from None
+            raise SynthesisError(f"{route} Riccati: R0 = F0 F0' is singular; use eps_reg > 0") from None
         R0inv = sla.cho_solve(c, np.eye(R0.shape[0]))
+        R0inv = 0.5 * (R0inv + R0inv.T)
         S0 = kp.G0 @ kp.F0.T
-        self.At0 = kp.A0 - S0 @ R0inv @ kp.C0  # cross term removed (riccati.py)
+        self.At0 = kp.A0 - S0 @ R0inv @ kp.C0
         Qt0 = kp.G0 @ kp.G0.T - S0 @ R0inv @ S0.T
         self.Qt0 = 0.5 * (Qt0 + Qt0.T)
         self.S0Rinv = S0 @ R0inv
         self.CtRinv0 = kp.C0.T @ R0inv
-        lower = np.linalg.cholesky(0.5 * (R0inv + R0inv.T))
-        self.CtRih0 = kp.C0.T @ lower  # C0' R0^-1/2 (any square root)
+        self.CtRih0 = kp.C0.T @ np.linalg.cholesky(R0inv)  # C0' R0^-1/2 (any square root)
         self.W0 = self.CtRih0 @ self.CtRih0.T
         self.LL0 = kp.L0.T @ kp.L0
-        self.L0t = kp.L0.T
-        self.w = kp.out_weights
+        self.L0t = np.ascontiguousarray(kp.L0.T)
+        self.w = np.asarray(kp.out_weights, dtype=np.float64)
+
+
+class _Operators(Block0):
+    """Blockwise application of the Kronecker-structured matrices to dense n x n iterates."""
+
+    def __init__(self, kp: KroneckerProblem) -> None:
+        super().__init__(kp, "structured")
         # rank-revealing factors A_k = U_k V_k' and sparse M_k
         self.terms: list[tuple[sp.csr_matrix, FloatArray, FloatArray]] = []
         for Mk, Ak in zip(kp.M, kp.A_terms):
