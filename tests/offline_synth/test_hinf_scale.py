@@ -26,7 +26,6 @@ from offline_synth.hinf.decomposed import synthesize_decomposed
 from offline_synth.hinf.iterative import IterativeSubSolver
 from offline_synth.hinf.structured import (
     KroneckerProblem,
-    kronecker_problem,
     regularize,
     synthesize_structured,
 )
@@ -178,24 +177,11 @@ def test_control_derivative_does_not_reach_the_error_system(mtd: tuple[object, L
 
 
 def random_coupled_problem(seed: int, n_xi: int = 3, order: int = 2) -> KroneckerProblem:
-    """A blockwise problem that does not decompose: dense random A0 (n_b = 5, margin 0.4 1/s),
-    rank-one A_k of size 0.1 (as test_hinf.random_kronecker_problem), Hermite M_k and norms."""
-    from offline_synth.gpc import make_basis, xi_gram
+    """A blockwise problem that does not decompose: test_hinf.random_kronecker_problem's (dense
+    random A0, n_b = 5, margin 0.4 1/s; rank-one A_k of size 0.1; Hermite M_k and norms)."""
+    from tests.offline_synth.test_hinf import random_kronecker_problem
 
-    rng = np.random.default_rng(seed)
-    nb, m, q_w = 5, 3, 2
-    M = rng.standard_normal((nb, nb))
-    A0 = M - (np.max(np.linalg.eigvals(M).real) + 0.4) * np.eye(nb)
-    A_list = []
-    for _ in range(n_xi):
-        Ak = np.zeros((nb, nb))
-        Ak[rng.integers(nb), rng.integers(nb)] = 0.1 * rng.standard_normal()
-        A_list.append(Ak)
-    G0 = np.hstack([rng.standard_normal((nb, q_w)), np.zeros((nb, m))])
-    F0 = np.hstack([np.zeros((m, q_w)), 0.2 * np.eye(m)])
-    basis = make_basis(n_xi, order, "hermite")
-    return kronecker_problem(basis.norms, xi_gram(basis), A0, A_list, G0, rng.standard_normal((m, nb)), F0,
-                             rng.standard_normal((2, nb)))  # fmt: skip
+    return random_kronecker_problem(seed, n_xi, order)
 
 
 @pytest.mark.parametrize("seed, slack", [(1, 0.01), (4, 0.01), (3, 0.02)])
