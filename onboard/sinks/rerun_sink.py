@@ -238,7 +238,10 @@ class RerunSink:
         """Host a gRPC server on 127.0.0.1:port that viewers connect to (``rerun URI``)."""
         rr = _import_rerun()
         rec = rr.RecordingStream(APPLICATION_ID)
-        server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=port)
+        # rerun-sdk 0.47 renamed GrpcServerSink to RelayServerSink (the old name is a deprecated
+        # alias); the extra allows >= 0.41, which has only the old one
+        server_sink = getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink
+        server = server_sink(bind_ip="127.0.0.1", port=port)
         rec.set_sinks(server, default_blueprint=make_blueprint())
         sink = cls(rec, description=f"rerun server {server.uri}", **kw)
         sink.uri = server.uri
