@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
+from offline_synth.errors import SynthesisError
 from offline_synth.hinf.problem import FilterProblem, FloatArray, spectral_abscissa
 
 DELTAS = (1e-6, 1e-5, 1e-4, 1e-3)
@@ -54,6 +56,28 @@ class Certificate:
     spectral_abscissa: float
     abscissa_method: str
     dc_gain: float
+
+
+class _Checked(Protocol):
+    @property
+    def stable_lyapunov(self) -> bool: ...
+    @property
+    def spectral_abscissa(self) -> float: ...
+    @property
+    def certified(self) -> bool: ...
+
+
+def require_certified(c: _Checked, gamma: float, route: str) -> None:
+    """Refuse a gain whose closed loop is not stable or whose bounded-real check fails at gamma
+    (a Certificate, or the structured routes' per-block Evidence)."""
+    if not (c.stable_lyapunov or c.spectral_abscissa < 0.0):
+        raise SynthesisError(
+            f"H-inf riccati ({route}): A - K C is not stable (max Re eig {c.spectral_abscissa:.3g} 1/s)"
+        )
+    if not c.certified:
+        raise SynthesisError(
+            f"H-inf riccati ({route}): the bounded-real certificate fails at gamma={gamma:.6g}"
+        )
 
 
 def _negative_semidefinite(N: FloatArray, scale: float) -> bool:

@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from offline_synth.errors import ConfigError, SynthesisError
-from offline_synth.hinf.certificate import bounded_real_certificate
+from offline_synth.hinf.certificate import bounded_real_certificate, require_certified
 from offline_synth.hinf.decompose import Subproblem, assemble, decompose
 from offline_synth.hinf.iterative import IterativeSubSolver
 from offline_synth.hinf.problem import FilterProblem, FloatArray, balancing_scaling, noise_regularization
@@ -209,14 +209,7 @@ def synthesize_decomposed(
         K, _ = assemble(kp, subs, [(Ks, np.zeros((0, 0))) for Ks, _P in blocks], with_P=False)
     del blocks
     cache.clear()
-    if not (ev.stable_lyapunov or ev.spectral_abscissa < 0.0):
-        raise SynthesisError(
-            f"H-inf riccati (structured): A - K C is not stable (max Re eig {ev.spectral_abscissa:.3g} 1/s)"
-        )
-    if not ev.certified:
-        raise SynthesisError(
-            f"H-inf riccati (structured): the bounded-real certificate fails at gamma={gamma:.6g}"
-        )
+    require_certified(ev, gamma, "structured")
     achieved, ham = ev.bound, ev.hinf_norm
     if math.isfinite(ham):
         if not ham <= gamma * (1.0 + VERIFY_REL_TOL):

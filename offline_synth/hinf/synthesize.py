@@ -9,7 +9,7 @@ from typing import Literal
 import numpy as np
 
 from offline_synth.errors import ConfigError, SynthesisError
-from offline_synth.hinf.certificate import bounded_real_certificate
+from offline_synth.hinf.certificate import bounded_real_certificate, require_certified
 from offline_synth.hinf.lmi import synthesize_lmi
 from offline_synth.hinf.problem import FilterProblem
 from offline_synth.hinf.result import HinfResult, RouteSolution
@@ -143,14 +143,7 @@ def synthesize_kronecker(
     if not np.all(np.isfinite(route.K)):
         raise SynthesisError("H-inf riccati (structured): gain has non-finite entries")
     cert = bounded_real_certificate(dense, route.K, P, route.gamma)
-    if not (cert.stable_lyapunov or cert.spectral_abscissa < 0.0):
-        raise SynthesisError(
-            f"H-inf riccati (structured): A - K C is not stable (max Re eig {cert.spectral_abscissa:.3g} 1/s)"
-        )
-    if not cert.certified:
-        raise SynthesisError(
-            f"H-inf riccati (structured): the bounded-real certificate fails at gamma={route.gamma:.6g}"
-        )
+    require_certified(cert, route.gamma, "structured")
     achieved = cert.bound
     ham = math.nan
     if dense.n_states <= hamiltonian_verify_max:
