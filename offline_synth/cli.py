@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_synth(sub)
     _add_airframe(sub)
     _add_reduce(sub)
+    from offline_synth.identify.cli import add_identify
+
+    add_identify(sub)
     return parser
 
 

@@ -33,3 +33,10 @@ class SynthesisError(WindGpcSynthError):
 
 class ConfigError(WindGpcSynthError):
     """A bad option or combination of options."""
+
+
+class IdentifyError(WindGpcSynthError):
+    """A log that cannot be identified from: unreadable, too short, a stream or the excitation missing.
+
+    The message names the file and what is missing.
+    """

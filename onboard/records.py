@@ -60,6 +60,9 @@ class BodyRates:
     q_radps: float
     r_radps: float
     source: str
+    #: the accelerometer's specific force (body FRD, m/s^2) when the message carries it
+    #: (HIGHRES_IMU flagging xacc..zacc updated, ULog sensor_combined); None otherwise
+    accel_frd_mps2: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -77,12 +77,16 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 }
 #: The identify scenario's streams (issue #16): what identification needs, at the rates PX4 gives
 #: on request (MAV_CMD_SET_MESSAGE_INTERVAL; the default 10 Hz SERVO_OUTPUT_RAW is too slow for
-#: a 3-2-1-1 with 0.3 s pulses): the surface commands at 50 Hz, the IMU (specific force and body
-#: rates) at 100 Hz, airspeed (VFR_HUD) and the velocity (LOCAL_POSITION_NED) at 50 Hz.
+#: a 3-2-1-1 with 0.3 s pulses): the surface commands and the IMU (specific force and body rates)
+#: at the control rate (sitl's 200 Hz step: the streams tick every step, IDENTIFY_TICK_HZ), airspeed
+#: (VFR_HUD) and the velocity (LOCAL_POSITION_NED) at 50 Hz. Why every command: the rate loops
+#: move the surfaces with the turbulence at up to the control rate, and SERVO_OUTPUT_RAW at half of
+#: it (100 Hz) biased the identified servo lag by 6 ms and Clp by -9 % on a light-turbulence flight.
+IDENTIFY_TICK_HZ = 200.0
 IDENTIFY_RATES_HZ: dict[int, float] = {
     **DEFAULT_RATES_HZ,
-    mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 50.0,
-    mav.MAVLINK_MSG_ID_HIGHRES_IMU: 100.0,
+    mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 200.0,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU: 200.0,
     mav.MAVLINK_MSG_ID_VFR_HUD: 50.0,
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
 }

@@ -34,7 +34,7 @@ from sitl.autopilot import Arc, Autopilot, AutopilotGains, Line, Nominal, Path
 from sitl.errors import ParameterDrawError, ScenarioError
 from sitl.excitation import Excitation, ExcitationConfig
 from sitl.faults import FaultInjector, FaultSpec
-from sitl.mavlink_out import IDENTIFY_RATES_HZ, MavlinkOut, Sink, UdpLink, VehicleOutputs
+from sitl.mavlink_out import IDENTIFY_RATES_HZ, IDENTIFY_TICK_HZ, MavlinkOut, Sink, UdpLink, VehicleOutputs
 from sitl.sensors import Home, SensorNoise, Sensors
 from sitl.tlog import TlogWriter
 from sitl.truth import TruthWriter
@@ -375,7 +375,11 @@ class LoopRecord:
         self.cfg = cfg
         dt = self.dt = cfg.dt_s
         self.steps = round(cfg.duration_s / dt)
-        self.est_every = max(round(1.0 / (cfg.estimator_rate_hz * dt)), 1)
+        # identify: the streams tick at the control rate, so SERVO_OUTPUT_RAW carries every command
+        rate = cfg.estimator_rate_hz
+        if cfg.scenario == "identify":
+            rate = max(rate, IDENTIFY_TICK_HZ)
+        self.est_every = max(round(1.0 / (rate * dt)), 1)
         self.truth_every = max(round(1.0 / (cfg.truth_rate_hz * dt)), 1)
         self.poll_every = max(round(0.01 / dt), 1)
         self.xt_straight: list[float] = []

@@ -29,6 +29,7 @@ tests/onboard/test_replay_columns.py.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -38,7 +39,7 @@ from numpy.typing import NDArray
 from onboard.fastpath.vectorized import crc_many
 from onboard.mavlink.conversion import FAST, record_of_frame
 from onboard.mavlink.framing import CRC_EXTRA, HEADER_V1, HEADER_V2, MAGIC_V1, MAGIC_V2, MSG_NAMES, TS_LEN
-from onboard.mavlink.limits import COLUMNAR_IDS, RULES, WRAP32_US, OkMany
+from onboard.mavlink.limits import COLUMNAR_IDS, HIGHRES_ACC_BITS, RULES, WRAP32_US, OkMany
 from onboard.mavlink.verification import SeqTracker
 from onboard.records import ActuatorOutputs, Attitude, BodyRates, PositionNed, Received, Record, VfrHud
 
@@ -108,7 +109,8 @@ class ColumnBatch:
         elif kind == K_ACTUATORS:
             rec = ActuatorOutputs(int(c.t_us[j]), tuple(v), False, int(c.port[j]), "SERVO_OUTPUT_RAW")
         elif kind == K_RATES:
-            rec = BodyRates(int(c.t_us[j]), v[0], v[1], v[2], "HIGHRES_IMU")
+            acc = (v[3], v[4], v[5]) if math.isfinite(v[3] + v[4] + v[5]) else None
+            rec = BodyRates(int(c.t_us[j]), v[0], v[1], v[2], "HIGHRES_IMU", acc)
         else:
             rec = VfrHud(v[0], v[1], v[2], v[3], v[4], v[5], None)
         return rec
@@ -483,9 +485,11 @@ class _Plan:
             if kind == K_ATTITUDE or kind == K_POSITION:
                 col.t_us = picked[0].astype(np.int64) * 1000
                 col.vals = np.stack([a.astype(np.float64) for a in picked[1:]], axis=1)
-            elif kind == K_RATES:
+            elif kind == K_RATES:  # p, q, r, then the specific force (NaN: not flagged updated)
                 col.t_us = picked[0].astype(np.int64)
-                col.vals = np.stack([a.astype(np.float64) for a in picked[1:4]], axis=1)
+                acc_ok = (picked[4].astype(np.int64) & HIGHRES_ACC_BITS) == HIGHRES_ACC_BITS
+                acc = [np.where(acc_ok, a.astype(np.float64), np.nan) for a in picked[5:8]]
+                col.vals = np.stack([a.astype(np.float64) for a in picked[1:4]] + acc, axis=1)
             elif kind == K_ACTUATORS:
                 t = picked[0].astype(np.int64)
                 ref = _latest_boot(

@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as _mav
 from onboard.fastpath.vectorized import struct_dtype
 from onboard.mavlink.framing import CRC_EXTRA_REV, SIGNATURE_LEN, header_of, is_signed, msgid_of
 from onboard.mavlink.limits import (
+    HIGHRES_ACC_BITS,
     RULES,
     Check,
     Fields,
@@ -75,7 +76,16 @@ def attitude_quaternion(v: Fields) -> AttitudeQuaternion:
 
 def highres_imu(v: Fields) -> BodyRates:
     t = check_highres_imu(v)
-    return _make_body_rates(t, v[1], v[2], v[3], "HIGHRES_IMU")
+    return _make_body_rates(t, v[1], v[2], v[3], "HIGHRES_IMU", highres_accel(v[4], v[5], v[6], v[7]))
+
+
+def highres_accel(updated: int, ax: float, ay: float, az: float) -> tuple[float, float, float] | None:
+    """HIGHRES_IMU's specific force when flagged updated and finite (else None)."""
+    if (int(updated) & HIGHRES_ACC_BITS) != HIGHRES_ACC_BITS:
+        return None
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
+        return None
+    return (ax, ay, az)
 
 
 def local_position_ned(v: Fields) -> PositionNed:

@@ -49,6 +49,7 @@ Q_LIM = 1.0 + QUAT_NORM_TOL  # each quaternion component
 # MAVLink "time_usec" is Unix time when this large (≥ 2001-09-09), boot time otherwise.
 UNIX_TIME_MIN_US = 1_000_000_000_000_000
 HIGHRES_GYRO_BITS = 0b111000  # HIGHRES_IMU fields_updated: xgyro, ygyro, zgyro
+HIGHRES_ACC_BITS = 0b000111  # HIGHRES_IMU fields_updated: xacc, yacc, zacc
 WRAP32_US = 1 << 32  # SERVO_OUTPUT_RAW's time_usec is a uint32: it wraps every 71.6 min
 
 # The counters a rejected record is counted under (onboard.mavlink.decode's COUNTER_KEYS).
@@ -121,7 +122,7 @@ def ok_attitude_quaternion(f: Columns) -> NDArray[np.bool_]:
 
 
 def check_highres_imu(v: Fields) -> int:
-    tu, p, q, r, updated = v
+    tu, p, q, r, updated = v[:5]
     if (updated & HIGHRES_GYRO_BITS) != HIGHRES_GYRO_BITS:
         raise Reject(NOT_UPDATED)
     if not (-MAX_RATE_RADPS <= p <= MAX_RATE_RADPS and -MAX_RATE_RADPS <= q <= MAX_RATE_RADPS
@@ -133,7 +134,7 @@ def check_highres_imu(v: Fields) -> int:
 
 
 def ok_highres_imu(f: Columns) -> NDArray[np.bool_]:
-    tu, p, q, r, updated = f
+    tu, p, q, r, updated = f[:5]
     bits, rate = HIGHRES_GYRO_BITS, MAX_RATE_RADPS
     return ((updated & bits) == bits) & _in(p, rate) & _in(q, rate) & _in(r, rate) & (tu < UNIX_TIME_MIN_US)
 
@@ -269,7 +270,7 @@ RULES: dict[int, Rule] = {
         ("time_boot_ms", "q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed"),
         check_attitude_quaternion, ok_attitude_quaternion, timed=1, boot_many=boot_from_ms),
     _mav.MAVLINK_MSG_ID_HIGHRES_IMU: Rule(
-        ("time_usec", "xgyro", "ygyro", "zgyro", "fields_updated"),
+        ("time_usec", "xgyro", "ygyro", "zgyro", "fields_updated", "xacc", "yacc", "zacc"),
         check_highres_imu, ok_highres_imu, timed=1, boot_many=boot_from_us),
     _mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: Rule(
         ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz"), check_local_position_ned, ok_local_position_ned,

@@ -272,12 +272,19 @@ class UlogReader:
             "sensor_combined": ("gyro_rad[0]", "gyro_rad[1]", "gyro_rad[2]"),
         }[topic]
 
+        acc_fields = tuple(f"accelerometer_m_s2[{i}]" for i in range(3)) if topic == "sensor_combined" else ()
+
         def make(cols: Columns, inst: int) -> list[Record]:
             arrays = [cols[f].astype(np.float64) for f in fields]
             mask = self._finite_mask(*arrays, limit=MAX_RATE_RADPS)
             self._reject(mask)
             t = cols["timestamp"][mask].tolist()
             p, q, r = (a[mask].tolist() for a in arrays)
+            if acc_fields and all(f in cols for f in acc_fields):  # sensor_combined: the specific force too
+                a3 = np.stack([cols[f].astype(np.float64)[mask] for f in acc_fields], axis=1)
+                acc = [tuple(row) if np.all(np.isfinite(row)) else None for row in a3.tolist()]
+                return [BodyRates(int(tk), pk, qk, rk, topic, ak)  # type: ignore[arg-type]
+                        for tk, pk, qk, rk, ak in zip(t, p, q, r, acc)]  # fmt: skip
             return [BodyRates(int(tk), pk, qk, rk, topic) for tk, pk, qk, rk in zip(t, p, q, r)]
 
         return make

@@ -135,9 +135,11 @@ def test_identify_flight_against_its_passes_twin(tmp_path) -> None:  # type: ign
     assert np.max(np.abs(i["phi_rad"])) < math.radians(35.0)
     assert np.max(np.abs(i["theta_rad"] - np.median(i["theta_rad"]))) < math.radians(10.0)
     assert s.max_abs_cross_track_straight_m < 10.0
-    # the streams identification needs, at its rates (SERVO_OUTPUT_RAW 50 Hz, HIGHRES_IMU 100 Hz)
-    assert s.messages_sent["SERVO_OUTPUT_RAW"] == pytest.approx(50 * 60, rel=0.02)
-    assert s.messages_sent["HIGHRES_IMU"] == pytest.approx(100 * 60, rel=0.02)
+    # the streams identification needs, at its rates (SERVO_OUTPUT_RAW and HIGHRES_IMU at the
+    # 200 Hz control rate, ATTITUDE still 100 Hz)
+    assert s.messages_sent["SERVO_OUTPUT_RAW"] == pytest.approx(200 * 60, rel=0.02)
+    assert s.messages_sent["HIGHRES_IMU"] == pytest.approx(200 * 60, rel=0.02)
+    assert s.messages_sent["ATTITUDE"] == pytest.approx(100 * 60, rel=0.02)
     assert min(IDENTIFY_RATES_HZ.values()) >= 0.0
 
 
@@ -151,4 +153,4 @@ def test_identify_on_a_jsbsim_aircraft(tmp_path) -> None:  # type: ignore[no-unt
     assert meta["engine"] == "jsbsim"
     assert [f["axis"] for f in meta["excitation"]["flown"]][:2] == ["elevator", "aileron"]
     assert s.maneuvers.get("elevator") == 1
-    assert s.messages_sent["SERVO_OUTPUT_RAW"] == pytest.approx(1500, rel=0.02)
+    assert s.messages_sent["SERVO_OUTPUT_RAW"] == pytest.approx(200 * 30, rel=0.02)

@@ -1,0 +1,198 @@
+"""What identify writes: the airframe file, the JSON report and the printed summary.
+
+The airframe file is the base's own TOML text with each identified coefficient's line in its
+``[coefficients]`` table replaced (mean = the estimate, std = its sigma, Gaussian; the old
+values in a comment) and a header saying how it was made; everything else (mass, geometry,
+propulsion, actuators, trim, the coefficients not identified) is the base's, byte for byte. It
+is loaded back (offline_synth.airframe.load_airframe) and trimmed before identify reports
+success, so a file identify writes always feeds ``synth``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+from offline_synth.errors import IdentifyError
+from offline_synth.identify.run import IdentifyResult, ServoFit
+
+REPORT_FORMAT = "windgpc-identify-report/1"
+_BUILTIN = Path(__file__).resolve().parent.parent / "data" / "mtd.toml"
+
+
+def base_text(result: IdentifyResult) -> str:
+    src = result.base.source
+    path = _BUILTIN if src.startswith("builtin:") else Path(src)
+    return path.read_text(encoding="utf-8")
+
+
+def _servo_text(group: str, sf: ServoFit) -> str:
+    st, sd = sf.sigma
+    return (
+        f"{group.replace('_', '+')}: lag {sf.model.tau_s * 1000:.1f} +- {st * 1000:.1f} ms after a delay "
+        f"{sf.model.delay_s * 1000:.1f} +- {sd * 1000:.1f} ms"
+    )
+
+
+def _num(x: float) -> str:
+    v = float(f"{x:.6g}")
+    return repr(v + 0.0)
+
+
+def airframe_text(result: IdentifyResult, command: str) -> str:
+    """The identified airframe file (module docstring)."""
+    text = base_text(result)
+    lines = text.splitlines()
+    in_coef = False
+    done: set[str] = set()
+    for i, line in enumerate(lines):
+        s = line.strip()
+        if s.startswith("["):
+            in_coef = s.split("#")[0].strip() == "[coefficients]"
+            continue
+        if not in_coef:
+            continue
+        m = re.match(r"^\s*([A-Za-z0-9_]+)\s*=\s*\{", line)
+        if m is None:
+            continue
+        c = result.coefficients.get(m.group(1))
+        if c is None or not c.identified:
+            continue
+        lines[i] = (
+            f'{c.name:<4} = {{ mean = {_num(c.estimate)}, std = {_num(c.sigma)}, family = "gaussian" }}'
+            f"  # identified; base mean {_num(c.base_mean)}, std {_num(c.base_sigma)}"
+        )
+        done.add(c.name)
+    missing = [c.name for c in result.coefficients.values() if c.identified and c.name not in done]
+    if missing:
+        raise IdentifyError(
+            f"{result.base.source}: no line for {', '.join(missing)} in its [coefficients] table"
+        )
+    lags = "; ".join(_servo_text(g, sf) for g, sf in result.servo.items())
+    ident = ", ".join(sorted(done)) or "none"
+    header = [
+        f"# Identified by `{command}`",
+        f"# from {len(result.logs)} log(s): "
+        + "; ".join(f"{Path(p).name} ({d:.0f} s, {n} maneuvers)" for p, d, n in result.logs),
+        f"# base: {result.base.name} ({result.base.source}, sha256 {result.base.sha256[:12]})",
+        f"# identified: {ident}; every other value is the base's. Servo lag: {lags}.",
+        "# Report: the --report JSON (fit quality, correlations, what could not be identified and why).",
+        "",
+    ]
+    return "\n".join(header + lines) + "\n"
+
+
+def report_dict(result: IdentifyResult, command: str) -> dict[str, Any]:
+    def fin(x: float | None) -> float | None:
+        return None if x is None or not math.isfinite(x) else float(x)
+
+    eqs = {}
+    for name, e in result.equations.items():
+        f = e.fit
+        k = [i for i, p in enumerate(e.params) if not p.startswith("bias")]
+        eqs[name] = {
+            "windows": e.n_windows,
+            "bins": e.n_bins,
+            "r_squared": fin(f.r_squared),
+            "residual_fraction": fin(math.sqrt(max(1.0 - f.r_squared, 0.0))),  # |residual| / |y - mean|
+            "residual_spectrum_max_over_min": fin(f.spectrum_ratio),
+            "parameters": {
+                e.params[i]: {
+                    "estimate": float(f.theta[i]),
+                    "sigma": float(f.sigma[i]),
+                    "colour_factor": float(f.colour_factor[i]),
+                }
+                for i in k
+            },
+        }
+    return {
+        "format": REPORT_FORMAT,
+        "command": command,
+        "base": {"name": result.base.name, "source": result.base.source, "sha256": result.base.sha256},
+        "logs": [{"path": p, "duration_s": d, "maneuvers": n} for p, d, n in result.logs],
+        "maneuvers": [
+            {"log": p, "axis": a, "t_start_s": t0, "t_end_s": t1} for p, a, t0, t1 in result.windows
+        ],
+        "band_hz": [result.config.f_min_hz, result.config.f_max_hz],
+        "servo": {
+            g: {
+                "lag_s": sf.model.tau_s,
+                "lag_sigma_s": sf.sigma[0],
+                "delay_s": sf.model.delay_s,
+                "delay_sigma_s": sf.sigma[1],
+            }
+            for g, sf in result.servo.items()
+        },
+        "equations": eqs,
+        "coefficients": {
+            c.name: {
+                "estimate": c.estimate,
+                "sigma": c.sigma,
+                "identified": c.identified,
+                "base_mean": c.base_mean,
+                "base_sigma": c.base_sigma,
+                "reason": c.reason,
+                "fitted": fin(c.fitted),
+                "fitted_sigma": fin(c.fitted_sigma),
+            }
+            for c in result.coefficients.values()
+        },
+        "correlations": [{"a": a, "b": b, "r": r} for a, b, r in result.correlations],
+    }
+
+
+def summary_text(result: IdentifyResult) -> str:
+    out = []
+    for p, d, n in result.logs:
+        out.append(f"{p}: {d:.0f} s, {n} maneuver windows")
+    for g, sf in result.servo.items():
+        out.append("servo " + _servo_text(g, sf))
+    for name, e in result.equations.items():
+        cf = e.fit.colour_factor
+        out.append(
+            f"{name} equation: {e.n_windows} windows, {e.n_bins} bins, R^2 {e.fit.r_squared:.4f}, residual "
+            f"spectrum max/min {e.fit.spectrum_ratio:.1f} (1 = white), sigma x{cf.min():.2f}-{cf.max():.2f} "
+            "for coloured residuals"
+        )
+    out.append(f"{'coef':<5} {'estimate':>10} {'sigma':>9}   {'base':>9} {'base sd':>8}  status")
+    for c in result.coefficients.values():
+        if c.identified:
+            status = "identified"
+        elif c.fitted is not None:
+            status = f"kept base (flight gives {c.fitted:.4g} +- {c.fitted_sigma:.2g}): {c.reason}"
+        else:
+            status = "kept base: " + c.reason
+        nums = f"{c.estimate:>10.5g} {c.sigma:>9.3g}   {c.base_mean:>9.4g} {c.base_sigma:>8.3g}"
+        out.append(f"{c.name:<5} {nums}  {status}")
+    for a, b, r in result.correlations:
+        out.append(f"correlated: {a} and {b}, r = {r:+.3f}")
+    return "\n".join(out)
+
+
+def write_outputs(result: IdentifyResult, out: str, report: str | None, command: str) -> None:
+    """Write the airframe file (checked by loading and trimming it) and the report."""
+    from offline_synth.airframe import load_airframe
+    from offline_synth.errors import WindGpcSynthError
+    from offline_synth.trim import trim
+
+    text = airframe_text(result, command)
+    tmp = Path(out).with_name(Path(out).name + ".part")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        try:
+            trim(load_airframe(str(tmp)))
+        except WindGpcSynthError as exc:
+            raise IdentifyError(f"the identified airframe does not load or trim: {exc}") from None
+        tmp.replace(out)
+        if report is not None:
+            Path(report).write_text(
+                json.dumps(report_dict(result, command), indent=2) + "\n", encoding="utf-8"
+            )
+    except OSError as exc:
+        raise IdentifyError(f"cannot write {exc.filename or out}: {exc.strerror or exc}") from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()

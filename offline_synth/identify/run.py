@@ -1,0 +1,438 @@
+"""identify: logs -> the airframe's moment coefficients with honest sigmas (issue #16).
+
+1. read each log through the runtime's decoders (flight_log), find its maneuver windows
+   (maneuvers);
+2. per moment equation (pitch, roll, yaw: equations), stack the windows' Fourier bins in
+   [f_min, f_max] and fit by complex least squares with the coloured-residual covariance
+   (regression);
+3. convert the fitted parameters to the airframe's coefficients with the base's force
+   derivatives (equations.convert); each converted sigma by the delta method, over the fits'
+   covariances and the base's force-derivative covariance (finite differences: the conversion
+   is a sum of products);
+4. a coefficient is *identified* when the flight's sigma is below the base's: otherwise the
+   log holds less information on it than the base file did, and it keeps its base mean and
+   sigma, with the reason. Coefficients outside the moment equations (the force coefficients
+   CX*, CZ*, CY*, the moments' constants, the propulsion) keep their base values: they need the
+   flow angles or a propulsion model, which a gusty flight with a pitot alone does not give.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offline_synth.airframe import COEFFICIENT_NAMES, Airframe
+from offline_synth.errors import IdentifyError
+from offline_synth.identify.equations import (
+    FORCE_DERIVATIVES,
+    BodySignals,
+    PreparedEquation,
+    ServoModel,
+    body_signals,
+    convert,
+    force_derivative_cov,
+    prepare_equation,
+    servo_response,
+)
+from offline_synth.identify.flight_log import FlightLog, read_flight_log
+from offline_synth.identify.maneuvers import ManeuverConfig, Window, find_windows
+from offline_synth.identify.regression import Fit, fit_complex
+from offline_synth.trim import trim
+
+# servo groupings: group -> (its equations, its surfaces). "joint": one servo model for every
+# surface; "per-axis": the elevator's and the aileron and rudder's apart
+SERVO_GROUPINGS: dict[str, dict[str, tuple[tuple[str, ...], tuple[str, ...]]]] = {
+    "joint": {"surfaces": (("pitch", "roll", "yaw"), ("da", "de", "dr"))},
+    "per-axis": {"elevator": (("pitch",), ("de",)), "aileron_rudder": (("roll", "yaw"), ("da", "dr"))},
+}
+TAU_GRID_S = np.arange(0.0, 0.1201, 0.01)
+DELAY_GRID_S = np.arange(0.0, 0.0301, 0.005)
+MIN_RATE_FACTOR = 5.0  # every stream at >= 5 x the band's top (2 Hz: 10 Hz)
+CORRELATION_REPORTED = 0.95  # the shared servo timing correlates every estimate by ~0.9
+MIN_R_SQUARED = 0.8  # an equation that explains less of the measured moment identifies nothing
+SERVO_SIGMA_CAP_S = 0.01  # the largest sigma of a servo model direction (a flat likelihood)
+
+
+@dataclass(frozen=True)
+class IdentifyConfig:
+    f_min_hz: float = 0.1
+    f_max_hz: float = 2.0
+    rate_hz: float = 200.0  # the grid every stream is put on (sitl's identify streams: 200 Hz)
+    servo: ServoModel | None = None  # the surfaces' lag and delay; None: estimated per group
+    servo_grouping: str = "joint"  # SERVO_GROUPINGS
+    maneuvers: ManeuverConfig = field(default_factory=ManeuverConfig)
+
+
+@dataclass(frozen=True)
+class ServoFit:
+    """A servo group's model and its covariance over (tau, delay) (zero when given)."""
+
+    model: ServoModel
+    cov: NDArray[np.float64]
+
+    @property
+    def sigma(self) -> tuple[float, float]:
+        return float(np.sqrt(self.cov[0, 0])), float(np.sqrt(self.cov[1, 1]))
+
+
+@dataclass(frozen=True)
+class CoefficientResult:
+    name: str
+    estimate: float
+    sigma: float
+    identified: bool
+    base_mean: float
+    base_sigma: float
+    reason: str
+    fitted: float | None = None  # the flight's value (before the base was kept), if fitted
+    fitted_sigma: float | None = None
+
+
+@dataclass(frozen=True)
+class EquationResult:
+    name: str
+    params: tuple[str, ...]
+    fit: Fit
+    n_windows: int
+    n_bins: int
+
+
+@dataclass(frozen=True)
+class IdentifyResult:
+    coefficients: dict[str, CoefficientResult]
+    equations: dict[str, EquationResult]
+    logs: tuple[tuple[str, float, int], ...]  # (path, duration s, windows)
+    windows: tuple[tuple[str, str, float, float], ...]  # (path, axis, start s, end s)
+    correlations: tuple[tuple[str, str, float], ...]  # |r| >= CORRELATION_REPORTED, identified coefficients
+    base: Airframe
+    config: IdentifyConfig
+    servo: dict[str, ServoFit]  # per group of SERVO_GROUPINGS[config.servo_grouping]
+
+
+Progress = Callable[[str], None]
+
+
+def _read(
+    paths: Sequence[str], base: Airframe, cfg: IdentifyConfig, progress: Progress | None
+) -> list[tuple[FlightLog, list[Window]]]:
+    logs = []
+    for p in paths:
+        if progress is not None:
+            progress(f"reading {p}")
+        logs.append(read_flight_log(p, base.actuators, cfg.rate_hz, MIN_RATE_FACTOR * cfg.f_max_hz))
+    return _with_windows(logs, cfg)
+
+
+def _with_windows(logs: Sequence[FlightLog], cfg: IdentifyConfig) -> list[tuple[FlightLog, list[Window]]]:
+    out = [(log, find_windows(log.t_s, log.inputs, cfg.maneuvers)) for log in logs]
+    if not any(w for _, w in out):
+        raise IdentifyError(
+            f"{', '.join(log.path for log in logs)}: no excitation: no maneuver found (every input stays "
+            "within 1 deg (throttle 0.04) of its running median; fly the sequence of "
+            "docs/identification-flight.md)"
+        )
+    return out
+
+
+def _delta_cov(
+    fun: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x: NDArray[np.float64],
+    cov: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    f0 = fun(x)
+    J = np.zeros((f0.size, x.size))
+    for i in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[i]))
+        e = x.copy()
+        e[i] += h
+        J[:, i] = (fun(e) - f0) / h
+    return J @ cov @ J.T  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """The logs, their signals and every equation's windows, transformed once."""
+
+    logs: list[tuple[FlightLog, list[Window]]]
+    signals: list[BodySignals]
+    prepared: dict[str, PreparedEquation]
+    missing: dict[str, str]
+    groups: dict[str, tuple[tuple[str, ...], tuple[str, ...]]]  # the servo grouping
+
+
+def _prepare(logs: Sequence[tuple[FlightLog, list[Window]]], base: Airframe, cfg: IdentifyConfig) -> _Problem:
+    signals = [body_signals(log, base) for log, _ in logs]
+    data = [(log, sig, w) for (log, w), sig in zip(logs, signals, strict=True)]
+    prepared: dict[str, PreparedEquation] = {}
+    missing: dict[str, str] = {}
+    for name in ("pitch", "roll", "yaw"):
+        pe = prepare_equation(name, data, base, cfg.f_min_hz, cfg.f_max_hz)
+        if pe is None:
+            missing[name] = f"no {'elevator' if name == 'pitch' else 'aileron or rudder'} maneuver in the log"
+        else:
+            prepared[name] = pe
+    if cfg.servo_grouping not in SERVO_GROUPINGS:
+        raise IdentifyError(
+            f"servo grouping {cfg.servo_grouping!r}: choose from {', '.join(SERVO_GROUPINGS)}"
+        )
+    return _Problem(list(logs), signals, prepared, missing, SERVO_GROUPINGS[cfg.servo_grouping])
+
+
+def _fit(
+    pb: _Problem, servos: dict[str, ServoModel], names: Sequence[str] | None = None
+) -> dict[str, EquationResult]:
+    """Each equation (of ``names``) fitted with its group's servo model."""
+    surfaces = []
+    for (log, _), sig in zip(pb.logs, pb.signals, strict=True):
+        d: dict[str, NDArray[np.float64]] = {}
+        for g, (_, names_g) in pb.groups.items():
+            for k in names_g:
+                d[k] = servo_response(sig.hats[k], log.dt_s, servos[g])
+        surfaces.append(d)
+    out = {}
+    for name, pe in pb.prepared.items():
+        if names is not None and name not in names:
+            continue
+        ed = pe.data(surfaces)
+        out[name] = EquationResult(
+            name, ed.params, fit_complex(ed.y, ed.X, ed.freqs_hz), ed.n_windows, len(ed.y)
+        )
+    return out
+
+
+def _profile_nll(eqs: dict[str, EquationResult]) -> float:
+    """-log L of the equations, profiled over each one's residual variance (complex Gaussian
+    bins: n log s^2 + const)."""
+    return float(sum(e.n_bins * np.log(np.mean(np.abs(e.fit.residual) ** 2)) for e in eqs.values()))
+
+
+def _servo_search(pb: _Problem, group: str, progress: Progress | None) -> ServoFit:
+    """A servo group's (tau, delay) at the minimum of its equations' profile likelihood: the best
+    point of TAU_GRID_S x DELAY_GRID_S, refined by Nelder-Mead; the covariance is the inverse of
+    the likelihood's Hessian there (central differences). Why estimated: the moments split between
+    the rate and the surface regressors, which the rate loops make nearly collinear, by timing
+    (on a sitl flight Cmq moves ~3 % per ms)."""
+    from scipy.optimize import minimize
+
+    names = pb.groups[group][0]
+    others = {g: ServoModel() for g in pb.groups}
+
+    def nll(v: Sequence[float]) -> float:
+        tau, delay = abs(float(v[0])), abs(float(v[1]))
+        return _profile_nll(_fit(pb, {**others, group: ServoModel(tau, delay)}, names))
+
+    if progress is not None:
+        progress(
+            f"servo model of the {group.replace('_', ' and ')} ({len(TAU_GRID_S) * len(DELAY_GRID_S)} points)"
+        )
+    grid = [(nll((t, d)), t, d) for t in TAU_GRID_S for d in DELAY_GRID_S]
+    _, t0, d0 = min(grid)
+    res = minimize(
+        nll,
+        np.array([t0, d0]),
+        method="Nelder-Mead",
+        options={
+            "xatol": 1e-5,
+            "fatol": 1e-4,
+            "initial_simplex": [[t0, d0], [t0 + 0.005, d0], [t0, d0 + 0.0025]],
+        },
+    )
+    x = np.abs(res.x)
+    h = np.array([1e-3, 5e-4])
+    # the Hessian by central differences about c, moved off the bound (tau, delay >= 0) by a step
+    c = np.maximum(x, h)
+    H = np.zeros((2, 2))
+    for i in range(2):
+        for j in range(2):
+            ei, ej = np.eye(2)[i] * h[i], np.eye(2)[j] * h[j]
+            H[i, j] = (nll(c + ei + ej) - nll(c + ei - ej) - nll(c - ei + ej) + nll(c - ei - ej)) / (
+                4 * h[i] * h[j]
+            )
+    # lag and delay trade off (both are phase at low frequency): along that ridge the curvature
+    # is ~0 and the coefficients barely move; its sigma is capped at SERVO_SIGMA_CAP_S
+    lam, V = np.linalg.eigh(0.5 * (H + H.T))
+    var = np.where(lam > 1.0 / SERVO_SIGMA_CAP_S**2, 1.0 / np.maximum(lam, 1e-300), SERVO_SIGMA_CAP_S**2)
+    cov = V @ np.diag(var) @ V.T
+    return ServoFit(ServoModel(float(x[0]), float(x[1])), cov)
+
+
+def _with_hold(sf: ServoFit, pb: _Problem) -> ServoFit:
+    """The servo fit with the commands' sample-and-hold timing added to the delay's variance:
+    where within its sample period T a logged command took effect is not in the log, so the
+    delay is known to +-T/2 at best (uniform: variance T^2 / 12). On the 20 sitl campaign
+    flights (bench/identify_campaign.py) the likelihood alone left a 1 % bias on Cm* outside
+    the sigmas."""
+    T = max((log.command_period_s for log, _ in pb.logs), default=0.0)
+    cov = sf.cov.copy()
+    cov[1, 1] += T**2 / 12.0
+    return ServoFit(sf.model, cov)
+
+
+def _converted(
+    eqs: dict[str, EquationResult],
+    fd_mean: NDArray[np.float64],
+    fd_cov: NDArray[np.float64],
+    declared: set[str],
+) -> tuple[list[str], dict[str, float], NDArray[np.float64]]:
+    """(names, values, covariance) of the airframe coefficients the equations give: the
+    conversion (equations.convert) of every non-bias parameter and the force derivatives, its
+    covariance by the delta method over the fits' covariances (independent fits) and fd_cov."""
+    names: list[str] = []
+    vals: list[float] = []
+    blocks: list[NDArray[np.float64]] = []
+    for er in eqs.values():
+        k = [i for i, p in enumerate(er.params) if not p.startswith("bias")]
+        names += [er.params[i] for i in k]
+        vals += [float(er.fit.theta[i]) for i in k]
+        blocks.append(er.fit.cov[np.ix_(k, k)])
+    n_est = len(names)
+    x = np.array(vals + list(fd_mean))
+    cov = np.zeros((x.size, x.size))
+    r = 0
+    for b in blocks:
+        cov[r : r + len(b), r : r + len(b)] = b
+        r += len(b)
+    cov[n_est:, n_est:] = fd_cov
+
+    def fun_dict(v: NDArray[np.float64]) -> dict[str, float]:
+        est = dict(zip(names, v[:n_est], strict=True))
+        fd = dict(zip(FORCE_DERIVATIVES, v[n_est:], strict=True))
+        return convert(est, fd, declared)
+
+    out0 = fun_dict(x)
+    conv = [k for k in out0 if k in declared]
+    if not conv:
+        return [], out0, np.zeros((0, 0))
+    return conv, out0, _delta_cov(lambda v: np.array([fun_dict(v)[k] for k in conv]), x, cov)
+
+
+def identify(
+    paths: Sequence[str],
+    base: Airframe,
+    cfg: IdentifyConfig = IdentifyConfig(),
+    progress: Progress | None = None,
+) -> IdentifyResult:
+    """Identify the moment coefficients from the logs at ``paths`` (module docstring)."""
+    return identify_logs(_read(paths, base, cfg, progress), base, cfg, progress)
+
+
+def identify_logs(
+    logs: Sequence[tuple[FlightLog, list[Window]]] | Sequence[FlightLog],
+    base: Airframe,
+    cfg: IdentifyConfig = IdentifyConfig(),
+    progress: Progress | None = None,
+) -> IdentifyResult:
+    """identify() of logs already read (FlightLog, with or without their windows)."""
+    items: list[tuple[FlightLog, list[Window]]] = (
+        _with_windows([lg for lg in logs if isinstance(lg, FlightLog)], cfg)
+        if logs and isinstance(logs[0], FlightLog)
+        else [lw for lw in logs if isinstance(lw, tuple)]
+    )
+    alpha_trim = trim(base).alpha_rad
+    fd_mean, fd_cov = force_derivative_cov(base, alpha_trim)
+    declared = {c.name for c in base.coefficients if c.declared}
+    pb = _prepare(items, base, cfg)
+    if cfg.servo is None:
+        servo = {
+            g: _with_hold(_servo_search(pb, g, progress), pb)
+            for g in pb.groups
+            if any(e in pb.prepared for e in pb.groups[g][0])
+        }
+    else:
+        servo = {g: ServoFit(cfg.servo, np.zeros((2, 2))) for g in pb.groups}
+    models = {g: servo[g].model if g in servo else ServoModel() for g in pb.groups}
+    if progress is not None:
+        progress("fitting the pitch, roll and yaw equations")
+    eqs = _fit(pb, models)
+    missing = pb.missing
+    conv_names, out0, conv_cov = _converted(eqs, fd_mean, fd_cov, declared)
+    for g, sf in servo.items():  # each servo model's own uncertainty, to first order
+        if not conv_names or not np.any(sf.cov):
+            continue
+        J = np.zeros((len(conv_names), 2))
+        for i, h in enumerate((1e-3, 5e-4)):
+            m = sf.model
+            hi = ServoModel(m.tau_s + h, m.delay_s) if i == 0 else ServoModel(m.tau_s, m.delay_s + h)
+            lo_v = max((m.tau_s, m.delay_s)[i] - h, 0.0)
+            lo = ServoModel(lo_v, m.delay_s) if i == 0 else ServoModel(m.tau_s, lo_v)
+            up = _converted(_fit(pb, {**models, g: hi}), fd_mean, fd_cov, declared)[1]
+            dn = _converted(_fit(pb, {**models, g: lo}), fd_mean, fd_cov, declared)[1]
+            step = (hi.tau_s - lo.tau_s) if i == 0 else (hi.delay_s - lo.delay_s)
+            J[:, i] = [(up[k] - dn[k]) / step for k in conv_names]
+        conv_cov = conv_cov + J @ sf.cov @ J.T
+    results: dict[str, CoefficientResult] = {}
+    for c in base.coefficients:
+        if not c.declared:
+            continue
+        if c.name in conv_names:
+            i = conv_names.index(c.name)
+            est, sig = out0[c.name], float(np.sqrt(conv_cov[i, i]))
+            poor = [e for e in _depends_on(c.name) if eqs[e].fit.r_squared < MIN_R_SQUARED]
+            if poor:
+                r2 = ", ".join(f"{e} R^2 {eqs[e].fit.r_squared:.2f}" for e in poor)
+                why = f"the fit does not hold ({r2} < {MIN_R_SQUARED}: the log or the base's model is wrong)"
+                results[c.name] = CoefficientResult(
+                    c.name, c.mean, c.std, False, c.mean, c.std, why, est, sig
+                )
+            elif sig < c.std or c.std == 0.0:
+                results[c.name] = CoefficientResult(
+                    c.name, est, sig, True, c.mean, c.std, "identified", est, sig
+                )
+            else:
+                results[c.name] = CoefficientResult(
+                    c.name,
+                    c.mean,
+                    c.std,
+                    False,
+                    c.mean,
+                    c.std,
+                    f"the flight's sigma {sig:.3g} is not below the base's {c.std:.3g}",
+                    est,
+                    sig,
+                )
+        else:
+            eq = _equation_of(c.name)
+            reason = missing.get(eq, "") if eq else ""
+            reason = reason or "not in the moment equations (needs the flow angles or a propulsion model)"
+            results[c.name] = CoefficientResult(c.name, c.mean, c.std, False, c.mean, c.std, reason)
+    corr: list[tuple[str, str, float]] = []
+    if conv_names:
+        s = np.sqrt(np.diag(conv_cov))
+        R = conv_cov / np.outer(s, s)
+        for i in range(len(conv_names)):
+            for j in range(i + 1, len(conv_names)):
+                a, b = conv_names[i], conv_names[j]
+                if results[a].identified and results[b].identified and abs(R[i, j]) >= CORRELATION_REPORTED:
+                    corr.append((a, b, float(R[i, j])))
+    return IdentifyResult(
+        coefficients=results,
+        equations=eqs,
+        logs=tuple((log.path, log.duration_s, len(w)) for log, w in items),
+        windows=tuple((log.path, w.axis, w.t_start_s, w.t_end_s) for log, ws in items for w in ws),
+        correlations=tuple(corr),
+        base=base,
+        config=cfg,
+        servo=servo,
+    )
+
+
+def _depends_on(name: str) -> tuple[str, ...]:
+    """The equations a converted coefficient comes from (equations.convert)."""
+    eq = _equation_of(name)
+    return ("roll", "yaw") if eq == "yaw" else (eq,) if eq else ()
+
+
+def _equation_of(name: str) -> str | None:
+    if name in ("Cma", "Cmq", "Cmde"):
+        return "pitch"
+    if name in ("Clb", "Clp", "Clr", "Clda", "Cldr"):
+        return "roll"
+    if name in ("Cnb", "Cnp", "Cnr", "Cnda", "Cndr"):
+        return "yaw"
+    return None
+
+
+__all__ = ["COEFFICIENT_NAMES", "IdentifyConfig", "IdentifyResult", "identify"]
