@@ -57,9 +57,9 @@ def add_identify(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     )
     p.add_argument(
         "--servo",
-        metavar="LAG[,DELAY]",
-        help="the surfaces' first-order lag and pure delay in seconds, e.g. 0.04,0.005 (default: "
-        "estimated from the logs, per surface group)",
+        metavar="LAG[,DELAY[,BACKLASH]]",
+        help="the surfaces' first-order lag and pure delay in seconds and their backlash in rad, e.g. "
+        "0.04,0.005,0 (default: estimated from the logs)",
     )
     p.add_argument("--progress", action="store_true", help="say what it is doing on stderr")
     p.set_defaults(handler=cmd_identify)
@@ -82,13 +82,15 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if args.servo is not None:
         try:
             v = [float(x) for x in args.servo.split(",")]
-            if len(v) not in (1, 2):
+            if len(v) not in (1, 2, 3):
                 raise ValueError
         except ValueError:
-            raise ConfigError(f"--servo {args.servo!r}: expected LAG or LAG,DELAY in seconds") from None
+            raise ConfigError(f"--servo {args.servo!r}: expected LAG[,DELAY[,BACKLASH]]") from None
         if not all(0.0 <= x <= 0.5 for x in v):
-            raise ConfigError(f"--servo {args.servo!r}: lag and delay must be within 0..0.5 s")
-        servo = ServoModel(v[0], v[1] if len(v) == 2 else 0.0)
+            raise ConfigError(
+                f"--servo {args.servo!r}: lag, delay (s) and backlash (rad) must be within 0..0.5"
+            )
+        servo = ServoModel(*v)
     base = load_airframe(args.base)
     cfg = IdentifyConfig(f_min_hz=fmin, f_max_hz=fmax, servo=servo)
 

@@ -125,17 +125,36 @@ class ServoModel:
     (tau d' + d = u) after a pure delay ``delay_s``. The delay takes what a lag cannot: the
     command's sample-and-hold (half a sample), the autopilot's output latency and any offset
     between the command's and the IMU's time stamps; with only a lag, a 40 ms servo behind a
-    10 ms hold biases Cm* by 8-18 % on the model's own flight (measured)."""
+    10 ms hold biases Cm* by 8-18 % on the model's own flight (measured). ``backlash_rad``: the
+    width of a dead band (hysteresis) the surface sits in until the command leaves it, as a
+    linkage's free play or JSBSim's ``<hysteresis_width>`` (2 deg on the shipped Rascal110:
+    without it the fitted control and damping derivatives come out at about half the
+    aircraft's)."""
 
     tau_s: float = 0.0
     delay_s: float = 0.0
+    backlash_rad: float = 0.0
+
+
+def backlash(x: NDArray[np.float64], width: float) -> NDArray[np.float64]:
+    """The play operator of width ``width``: y follows x only when x leaves [y - w/2, y + w/2]."""
+    h = 0.5 * width
+    out = np.empty_like(x)
+    y = float(x[0])
+    for i, v in enumerate(x.tolist()):
+        if v - y > h:
+            y = v - h
+        elif y - v > h:
+            y = v + h
+        out[i] = y
+    return out
 
 
 def servo_response(x: NDArray[np.float64], dt: float, servo: ServoModel) -> NDArray[np.float64]:
     """The surface of command samples ``x`` through ``servo``: the lag by the bilinear (Tustin)
     discretization of 1 / (1 + tau s) (no delay of its own at low frequency; its phase is the
     continuous lag's within 1 % below 0.1 of the sample rate), from rest at x[0]; then the delay
-    by linear interpolation (the first sample held before the log starts)."""
+    by linear interpolation (the first sample held before the log starts); then the backlash."""
     y = x
     if servo.tau_s > 0.0:
         k = 2.0 * servo.tau_s / dt
@@ -144,6 +163,8 @@ def servo_response(x: NDArray[np.float64], dt: float, servo: ServoModel) -> NDAr
     if servo.delay_s > 0.0:
         n = np.arange(len(y), dtype=float)
         y = np.interp(n - servo.delay_s / dt, n, y)
+    if servo.backlash_rad > 0.0:
+        y = backlash(y, servo.backlash_rad)
     return y  # type: ignore[no-any-return]
 
 
@@ -185,6 +206,7 @@ def body_signals(log: FlightLog, af: Airframe) -> BodySignals:
         "p_hat": w[:, 0] * af.span_m / (2 * V),
         "q_hat": w[:, 1] * af.chord_m / (2 * V),
         "r_hat": w[:, 2] * af.span_m / (2 * V),
+        "c_over_2V": af.chord_m / (2 * V),
         "dT": log.inputs[:, 0],
         "one": np.ones(len(V)),
         "da": log.inputs[:, 1],
@@ -215,10 +237,11 @@ class PreparedEquation:
 
     name: str
     windows: tuple[_PreparedWindow, ...]
+    regs: tuple[str, ...]  # REGRESSORS[name], plus "ad_hat" in pitch when the base has Cmad
 
     def data(self, surfaces: Sequence[dict[str, NDArray[np.float64]]]) -> EquationData:
         """The stacked equation with ``surfaces[log][name]``, the surface deflections of each log."""
-        regs = REGRESSORS[self.name]
+        regs = self.regs
         n_reg = 1 + len(regs)
         nw = len(self.windows)
         n_bins = sum(len(w.y) for w in self.windows)
@@ -253,6 +276,10 @@ def prepare_equation(
     """The equation's windows (those of its axes), transformed; None without any."""
     axes = EQUATION_AXES[name]
     regs = REGRESSORS[name]
+    if name == "pitch" and (af.propulsion.thrust_angle_rad != 0.0 or af.propulsion.thrust_offset_m[2] != 0.0):
+        regs = (*regs, "dT")  # the thrust's own pitching moment (an offset or tilted thrust line)
+    if name == "pitch" and any(co.name == "Cmad" and co.declared for co in af.coefficients):
+        regs = (*regs, "ad_hat")
     I = af.inertia_kg_m2
     S, c, b, m = af.area_m2, af.chord_m, af.span_m, af.mass_kg
     out = []
@@ -278,11 +305,31 @@ def prepare_equation(
             else:
                 y, ratio, L = M[:, 2], M[:, 0], S * b
             qL = sig.qbar[sl] * L
-            fixed = np.stack(
-                [ratio] + [T.of(qL * sig.hats[r][sl]) for r in regs if r not in SURFACES], axis=1
-            )
+            cols = [ratio]
+            for r in regs:
+                if (
+                    r == "ad_hat"
+                ):  # Cmad alpha_dot c / 2V, alpha_dot = C_Z' / CZa: (Cmad / CZa) c m f_z' c / 2V
+                    cols.append(_alpha_dot_column(T, sig, sl, c * m, ratio))
+                elif r not in SURFACES:
+                    cols.append(T.of(qL * sig.hats[r][sl]))
+            fixed = np.stack(cols, axis=1)
             out.append(_PreparedWindow(li, sl, T, y, fixed, T.of(np.ones(len(t))), qL, f))
-    return PreparedEquation(name, tuple(out)) if out else None
+    return PreparedEquation(name, tuple(out), regs) if out else None
+
+
+def _alpha_dot_column(T: WindowTransform, sig: BodySignals, sl: slice, cm: float,
+                      ratio: NDArray[np.complex128]) -> NDArray[np.complex128]:  # fmt: skip
+    """FT of c m f_z' (c / 2V): with the accelerometer, the exact transform of the derivative of
+    c m f_z (c / 2V) (the dV/dt part it adds is second order); without it, j w times the ratio
+    column at the window's mean c / 2V."""
+    half_chord_time = sig.hats["c_over_2V"][sl]
+    if sig.accel is not None:
+        return T.of_derivative(cm * sig.accel[sl, 2] * half_chord_time)
+    out: NDArray[np.complex128] = np.asarray(
+        1j * T.w * ratio * float(np.mean(half_chord_time)), dtype=complex
+    )
+    return out
 
 
 # ---- the conversion to the airframe's coefficients --------------------------------------------
@@ -295,6 +342,8 @@ def convert(est: dict[str, float], fd: dict[str, float], declared: set[str]) -> 
         out["Cma"] = k * fd["CZ_a"]
         out["Cmq"] = est["pitch:q_hat"] + k * fd["CZ_q"]
         out["Cmde"] = est["pitch:de"] + k * fd["CZ_de"]
+        if "pitch:ad_hat" in est:
+            out["Cmad"] = est["pitch:ad_hat"] * fd["CZ_a"]
     if "k_l" in est:
         kl = est["k_l"]
         out["Clb"] = kl * fd["CY_b"]

@@ -80,3 +80,27 @@ def find_windows(
             k1 = min(n, b + int(cfg.tail_s / dt))
             out.append(Window(axis, k0, k1, float(t_s[k0]), float(t_s[k1 - 1]), float(dev[a:b].max())))
     return sorted(out, key=lambda w: w.k0)
+
+
+BUSY_RAD = np.radians(1.0)  # an input whose autopilot activity alone has this robust spread is busy
+
+
+def busy_spread(
+    t_s: NDArray[np.float64], x: NDArray[np.float64], cfg: ManeuverConfig = ManeuverConfig()
+) -> float:
+    """The robust spread (1.4826 MAD) of an input about its running median."""
+    dt = float(t_s[1] - t_s[0])
+    size = max(3, int(cfg.baseline_s / dt) | 1)
+    return 1.4826 * float(np.median(np.abs(x - median_filter(x, size=size, mode="nearest"))))
+
+
+def segment_windows(t_s: NDArray[np.float64], axis: str, seg_s: float = 8.0) -> list[Window]:
+    """The whole log as consecutive ``seg_s`` windows of ``axis``: for inputs so busy with the
+    autopilot's own activity (a JSBSim Rascal110 in light turbulence: 2.5 deg RMS of aileron) that
+    maneuvers cannot be told apart, and excite the aircraft anyway."""
+    dt = float(t_s[1] - t_s[0])
+    n = int(seg_s / dt)
+    return [
+        Window(axis, k, k + n, float(t_s[k]), float(t_s[k + n - 1]), 0.0)
+        for k in range(0, len(t_s) - n + 1, n)
+    ]

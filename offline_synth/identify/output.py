@@ -30,11 +30,11 @@ def base_text(result: IdentifyResult) -> str:
 
 
 def _servo_text(group: str, sf: ServoFit) -> str:
-    st, sd = sf.sigma
-    return (
-        f"{group.replace('_', '+')}: lag {sf.model.tau_s * 1000:.1f} +- {st * 1000:.1f} ms after a delay "
-        f"{sf.model.delay_s * 1000:.1f} +- {sd * 1000:.1f} ms"
-    )
+    st, sd, sw = sf.sigma
+    m = sf.model
+    return (f"{group.replace('_', '+')}: lag {m.tau_s * 1000:.1f} +- {st * 1000:.1f} ms after a delay "
+            f"{m.delay_s * 1000:.1f} +- {sd * 1000:.1f} ms, backlash {math.degrees(m.backlash_rad):.2f} "
+            f"+- {math.degrees(sw):.2f} deg")  # fmt: skip
 
 
 def _num(x: float) -> str:
@@ -123,6 +123,8 @@ def report_dict(result: IdentifyResult, command: str) -> dict[str, Any]:
                 "lag_sigma_s": sf.sigma[0],
                 "delay_s": sf.model.delay_s,
                 "delay_sigma_s": sf.sigma[1],
+                "backlash_rad": sf.model.backlash_rad,
+                "backlash_sigma_rad": sf.sigma[2],
             }
             for g, sf in result.servo.items()
         },

@@ -38,7 +38,14 @@ from offline_synth.identify.equations import (
     servo_response,
 )
 from offline_synth.identify.flight_log import FlightLog, read_flight_log
-from offline_synth.identify.maneuvers import ManeuverConfig, Window, find_windows
+from offline_synth.identify.maneuvers import (
+    BUSY_RAD,
+    ManeuverConfig,
+    Window,
+    busy_spread,
+    find_windows,
+    segment_windows,
+)
 from offline_synth.identify.regression import Fit, fit_complex
 from offline_synth.trim import trim
 
@@ -53,7 +60,9 @@ DELAY_GRID_S = np.arange(0.0, 0.0301, 0.005)
 MIN_RATE_FACTOR = 5.0  # every stream at >= 5 x the band's top (2 Hz: 10 Hz)
 CORRELATION_REPORTED = 0.95  # the shared servo timing correlates every estimate by ~0.9
 MIN_R_SQUARED = 0.8  # an equation that explains less of the measured moment identifies nothing
-SERVO_SIGMA_CAP_S = 0.01  # the largest sigma of a servo model direction (a flat likelihood)
+BACKLASH_GRID_RAD = np.radians(np.arange(0.0, 3.01, 0.5))
+SERVO_UNITS = (1e-3, 1e-3, 1e-3)  # s, s, rad: the servo search's scale (1 ms, 1 ms, 1 mrad)
+SERVO_SIGMA_CAP = 10.0  # the largest sigma of a servo-model direction, in SERVO_UNITS (a flat likelihood)
 
 
 @dataclass(frozen=True)
@@ -68,14 +77,15 @@ class IdentifyConfig:
 
 @dataclass(frozen=True)
 class ServoFit:
-    """A servo group's model and its covariance over (tau, delay) (zero when given)."""
+    """A servo group's model and its covariance over (tau, delay, backlash) (zero when given)."""
 
     model: ServoModel
     cov: NDArray[np.float64]
 
     @property
-    def sigma(self) -> tuple[float, float]:
-        return float(np.sqrt(self.cov[0, 0])), float(np.sqrt(self.cov[1, 1]))
+    def sigma(self) -> tuple[float, float, float]:
+        d = np.sqrt(np.diag(self.cov))
+        return float(d[0]), float(d[1]), float(d[2])
 
 
 @dataclass(frozen=True)
@@ -127,7 +137,17 @@ def _read(
 
 
 def _with_windows(logs: Sequence[FlightLog], cfg: IdentifyConfig) -> list[tuple[FlightLog, list[Window]]]:
-    out = [(log, find_windows(log.t_s, log.inputs, cfg.maneuvers)) for log in logs]
+    """Each log's maneuver windows; an axis group with fewer than two whose inputs are busy
+    (maneuvers.busy_spread >= BUSY_RAD) takes the whole log instead (segment_windows)."""
+    out = []
+    for log in logs:
+        ws = find_windows(log.t_s, log.inputs, cfg.maneuvers)
+        for axes, cols in ((("elevator",), (2,)), (("aileron", "rudder"), (1, 3))):
+            if sum(w.axis in axes for w in ws) >= 2:
+                continue
+            if max(busy_spread(log.t_s, log.inputs[:, j], cfg.maneuvers) for j in cols) >= BUSY_RAD:
+                ws = [w for w in ws if w.axis not in axes] + segment_windows(log.t_s, axes[0])
+        out.append((log, sorted(ws, key=lambda w: w.k0)))
     if not any(w for _, w in out):
         raise IdentifyError(
             f"{', '.join(log.path for log in logs)}: no excitation: no maneuver found (every input stays "
@@ -210,9 +230,10 @@ def _profile_nll(eqs: dict[str, EquationResult]) -> float:
 
 
 def _servo_search(pb: _Problem, group: str, progress: Progress | None) -> ServoFit:
-    """A servo group's (tau, delay) at the minimum of its equations' profile likelihood: the best
-    point of TAU_GRID_S x DELAY_GRID_S, refined by Nelder-Mead; the covariance is the inverse of
-    the likelihood's Hessian there (central differences). Why estimated: the moments split between
+    """A servo group's (tau, delay, backlash) at the minimum of its equations' profile likelihood:
+    the best point of TAU_GRID_S x DELAY_GRID_S without backlash, then the best of BACKLASH_GRID_RAD
+    there, refined together by Nelder-Mead; the covariance is the inverse of the likelihood's
+    Hessian there (central differences, in SERVO_UNITS). Why estimated: the moments split between
     the rate and the surface regressors, which the rate loops make nearly collinear, by timing
     (on a sitl flight Cmq moves ~3 % per ms)."""
     from scipy.optimize import minimize
@@ -221,42 +242,47 @@ def _servo_search(pb: _Problem, group: str, progress: Progress | None) -> ServoF
     others = {g: ServoModel() for g in pb.groups}
 
     def nll(v: Sequence[float]) -> float:
-        tau, delay = abs(float(v[0])), abs(float(v[1]))
-        return _profile_nll(_fit(pb, {**others, group: ServoModel(tau, delay)}, names))
+        m = ServoModel(abs(float(v[0])), abs(float(v[1])), abs(float(v[2])))
+        return _profile_nll(_fit(pb, {**others, group: m}, names))
 
     if progress is not None:
-        progress(
-            f"servo model of the {group.replace('_', ' and ')} ({len(TAU_GRID_S) * len(DELAY_GRID_S)} points)"
+        n = len(TAU_GRID_S) * len(DELAY_GRID_S) + (len(BACKLASH_GRID_RAD) - 1) * len(TAU_GRID_S[::3]) * len(
+            DELAY_GRID_S[::2]
         )
-    grid = [(nll((t, d)), t, d) for t in TAU_GRID_S for d in DELAY_GRID_S]
-    _, t0, d0 = min(grid)
-    res = minimize(
-        nll,
-        np.array([t0, d0]),
-        method="Nelder-Mead",
-        options={
-            "xatol": 1e-5,
-            "fatol": 1e-4,
-            "initial_simplex": [[t0, d0], [t0 + 0.005, d0], [t0, d0 + 0.0025]],
-        },
-    )
-    x = np.abs(res.x)
-    h = np.array([1e-3, 5e-4])
-    # the Hessian by central differences about c, moved off the bound (tau, delay >= 0) by a step
-    c = np.maximum(x, h)
-    H = np.zeros((2, 2))
-    for i in range(2):
-        for j in range(2):
-            ei, ej = np.eye(2)[i] * h[i], np.eye(2)[j] * h[j]
-            H[i, j] = (nll(c + ei + ej) - nll(c + ei - ej) - nll(c - ei + ej) + nll(c - ei - ej)) / (
-                4 * h[i] * h[j]
-            )
-    # lag and delay trade off (both are phase at low frequency): along that ridge the curvature
-    # is ~0 and the coefficients barely move; its sigma is capped at SERVO_SIGMA_CAP_S
-    lam, V = np.linalg.eigh(0.5 * (H + H.T))
-    var = np.where(lam > 1.0 / SERVO_SIGMA_CAP_S**2, 1.0 / np.maximum(lam, 1e-300), SERVO_SIGMA_CAP_S**2)
-    cov = V @ np.diag(var) @ V.T
-    return ServoFit(ServoModel(float(x[0]), float(x[1])), cov)
+        progress(f"servo model of the {group.replace('_', ' and ')} ({n} points, then refined)")
+    _, t0, d0 = min((nll((t, d, 0.0)), t, d) for t in TAU_GRID_S for d in DELAY_GRID_S)
+    # backlash trades off against lag and delay: a coarse joint grid over the three
+    coarse = [(nll((t, d, w)), t, d, w) for w in BACKLASH_GRID_RAD[1:] for t in TAU_GRID_S[::3]
+              for d in DELAY_GRID_S[::2]]  # fmt: skip
+    best = min([(nll((t0, d0, 0.0)), t0, d0, 0.0), *coarse])
+    _, t0, d0, w0 = best
+    u = np.array(SERVO_UNITS)
+
+    def nll_scaled(z: NDArray[np.float64]) -> float:
+        return nll(z * u)
+
+    z0 = np.array([t0, d0, w0]) / u
+    simplex = [z0, *(z0 + step for step in np.diag([5.0, 2.5, 2.0]))]
+    res = minimize(nll_scaled, z0, method="Nelder-Mead",
+                   options={"xatol": 1e-2, "fatol": 1e-4, "initial_simplex": simplex})  # fmt: skip
+    z = np.abs(res.x)
+    # the Hessian by central differences (step 1 unit) about c, moved off the bounds (>= 0)
+    c = np.maximum(z, 1.0)
+    H = np.zeros((3, 3))
+    E = np.eye(3)
+    for i in range(3):
+        for j in range(i, 3):
+            H[i, j] = H[j, i] = (
+                nll_scaled(c + E[i] + E[j]) - nll_scaled(c + E[i] - E[j])
+                - nll_scaled(c - E[i] + E[j]) + nll_scaled(c - E[i] - E[j])
+            ) / 4.0  # fmt: skip
+    # lag, delay and backlash trade off (all act as phase at low frequency): along such a ridge
+    # the curvature is ~0 and the coefficients barely move; its sigma is capped at SERVO_SIGMA_CAP
+    lam, V = np.linalg.eigh(H)
+    var = np.where(lam > 1.0 / SERVO_SIGMA_CAP**2, 1.0 / np.maximum(lam, 1e-300), SERVO_SIGMA_CAP**2)
+    cov = (V @ np.diag(var) @ V.T) * np.outer(u, u)
+    x = z * u
+    return ServoFit(ServoModel(float(x[0]), float(x[1]), float(x[2])), cov)
 
 
 def _with_hold(sf: ServoFit, pb: _Problem) -> ServoFit:
@@ -342,7 +368,7 @@ def identify_logs(
             if any(e in pb.prepared for e in pb.groups[g][0])
         }
     else:
-        servo = {g: ServoFit(cfg.servo, np.zeros((2, 2))) for g in pb.groups}
+        servo = {g: ServoFit(cfg.servo, np.zeros((3, 3))) for g in pb.groups}
     models = {g: servo[g].model if g in servo else ServoModel() for g in pb.groups}
     if progress is not None:
         progress("fitting the pitch, roll and yaw equations")
@@ -352,16 +378,16 @@ def identify_logs(
     for g, sf in servo.items():  # each servo model's own uncertainty, to first order
         if not conv_names or not np.any(sf.cov):
             continue
-        J = np.zeros((len(conv_names), 2))
-        for i, h in enumerate((1e-3, 5e-4)):
-            m = sf.model
-            hi = ServoModel(m.tau_s + h, m.delay_s) if i == 0 else ServoModel(m.tau_s, m.delay_s + h)
-            lo_v = max((m.tau_s, m.delay_s)[i] - h, 0.0)
-            lo = ServoModel(lo_v, m.delay_s) if i == 0 else ServoModel(m.tau_s, lo_v)
-            up = _converted(_fit(pb, {**models, g: hi}), fd_mean, fd_cov, declared)[1]
-            dn = _converted(_fit(pb, {**models, g: lo}), fd_mean, fd_cov, declared)[1]
-            step = (hi.tau_s - lo.tau_s) if i == 0 else (hi.delay_s - lo.delay_s)
-            J[:, i] = [(up[k] - dn[k]) / step for k in conv_names]
+        J = np.zeros((len(conv_names), 3))
+        m = sf.model
+        v0 = np.array([m.tau_s, m.delay_s, m.backlash_rad])
+        for i, h in enumerate(SERVO_UNITS):
+            hi, lo = v0.copy(), v0.copy()
+            hi[i] += h
+            lo[i] = max(lo[i] - h, 0.0)
+            up = _converted(_fit(pb, {**models, g: ServoModel(*hi)}), fd_mean, fd_cov, declared)[1]
+            dn = _converted(_fit(pb, {**models, g: ServoModel(*lo)}), fd_mean, fd_cov, declared)[1]
+            J[:, i] = [(up[k] - dn[k]) / (hi[i] - lo[i]) for k in conv_names]
         conv_cov = conv_cov + J @ sf.cov @ J.T
     results: dict[str, CoefficientResult] = {}
     for c in base.coefficients:
@@ -426,7 +452,7 @@ def _depends_on(name: str) -> tuple[str, ...]:
 
 
 def _equation_of(name: str) -> str | None:
-    if name in ("Cma", "Cmq", "Cmde"):
+    if name in ("Cma", "Cmq", "Cmde", "Cmad"):
         return "pitch"
     if name in ("Clb", "Clp", "Clr", "Clda", "Cldr"):
         return "roll"

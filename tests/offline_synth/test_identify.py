@@ -45,7 +45,7 @@ def _3211(t: np.ndarray, t0: float, dt: float, amp: float) -> np.ndarray:
     return amp * sign
 
 
-def _model_flight(servo_tau_s: float = 0.0) -> FlightLog:
+def _model_flight(servo_tau_s: float = 0.0, backlash_rad: float = 0.0) -> FlightLog:
     """The MTD's nonlinear model (Eq. (13), offline_synth.dynamics.derivatives) flown open loop
     from its trim through 3-2-1-1s of 2 deg, in still air, noise-free: RK4 at 5 ms, each input
     held over its 10 ms log sample. The identify equations are this model's (module docstring
@@ -63,7 +63,7 @@ def _model_flight(servo_tau_s: float = 0.0) -> FlightLog:
         du[:, 3] += _3211(t, t0 + 20.0, 0.5, amp)
     surf = du.copy()  # the surfaces; du is the command the log holds
     for j in (1, 2, 3):
-        surf[:, j] = servo_response(du[:, j], dt, ServoModel(servo_tau_s))
+        surf[:, j] = servo_response(du[:, j], dt, ServoModel(servo_tau_s, 0.0, backlash_rad))
     w0 = np.zeros(3)
     x = np.empty((n, 12))
     x[0] = tr.x
@@ -280,3 +280,47 @@ def test_coloured_residual_covariance_matches_monte_carlo() -> None:
         assert np.median(sig, axis=0) == pytest.approx(spread, rel=0.10), coloured
         if coloured:
             assert np.median(sig_w, axis=0)[2] < 0.85 * spread[2]
+
+
+def test_backlash_is_the_play_operator() -> None:
+    """Closed form: a triangle wave of amplitude A through a play of width w comes out with
+    amplitude A - w/2, flat for w of travel after each reversal."""
+    from offline_synth.identify.equations import backlash
+
+    t = np.linspace(0.0, 4.0, 4001)
+    x = 2.0 * np.abs((t % 2.0) - 1.0) - 1.0  # triangle, amplitude 1, slope 2
+    y = backlash(x, 0.5)
+    assert y[2000:].max() == pytest.approx(0.75, abs=1e-3) and y[2000:].min() == pytest.approx(
+        -0.75, abs=1e-3
+    )
+    assert np.all(np.abs(x - y) <= 0.25 + 1e-12)
+
+
+def test_servo_backlash_is_estimated() -> None:
+    """The model's own flight through a 30 ms lag and a 1.5 deg backlash (logged: the commands)."""
+    af = load_airframe(None)
+    res = identify_logs([_model_flight(servo_tau_s=0.03, backlash_rad=math.radians(1.5))], af)
+    (sf,) = res.servo.values()
+    assert math.degrees(sf.model.backlash_rad) == pytest.approx(1.5, abs=0.2)
+    truth = {c.name: c.mean for c in af.coefficients}
+    for name in MOMENT_COEFFS:
+        assert res.coefficients[name].fitted == pytest.approx(truth[name], rel=0.03), name
+
+
+def test_busy_inputs_use_the_whole_log() -> None:
+    """An axis whose inputs the autopilot keeps busy (spread >= 1 deg) and that holds fewer than
+    two distinct maneuvers is fitted over the whole log in 8 s segments."""
+    from offline_synth.identify.maneuvers import busy_spread, segment_windows
+    from offline_synth.identify.run import _with_windows
+
+    log = _model_flight()
+    rng = np.random.default_rng(3)
+    u = log.inputs.copy()
+    u[:, 1] += rng.normal(0.0, math.radians(3.0), len(u))  # a busy aileron
+    u[:, 3] = np.median(u[:, 3])  # no rudder maneuver
+    busy = replace(log, inputs=u)
+    assert busy_spread(busy.t_s, u[:, 1]) > math.radians(1.0)
+    ((_, ws),) = _with_windows([busy], IdentifyConfig())
+    lateral = [w for w in ws if w.axis in ("aileron", "rudder")]
+    assert len(lateral) == len(segment_windows(busy.t_s, "aileron")) == int(busy.duration_s // 8.0)
+    assert sum(w.axis == "elevator" for w in ws) == 3  # the elevator's own maneuvers, kept
