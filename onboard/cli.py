@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 from onboard.config import VIA_CHOICES, OnboardConfig, load_config, with_overrides
-from onboard.errors import ConnectionError_, GainFileError, LogError, OnboardError, require_optional
+from onboard.errors import ConnectionError_, GainFileError, OnboardError
 
 if TYPE_CHECKING:  # (imported by the commands that use them: the startup stays light)
     from onboard.estimator import Estimator
@@ -35,7 +35,6 @@ PROG = "python -m onboard"
 # paper). mtd_gpc.npz / mtd_nominal.npz are the paper's measurement set y = [X, Theta, omega].
 SHIPPED_GAIN = "mtd_gpc_va.npz"
 SHIPPED_NOMINAL_GAIN = "mtd_nominal_va.npz"
-ULOG_MAGIC = b"ULog\x01\x12\x35"
 # Step rates the runtime serves: MAVLink autopilots stream ATTITUDE at up to ~250 Hz on a
 # companion link, and the position stream must still change between steps; below 1 Hz the
 # model's turbulence time scales (seconds) are not resolved.
@@ -334,26 +333,12 @@ def input_trust(cfg: OnboardConfig) -> tuple[tuple[int | None, int | None], byte
 
 
 def open_log(path: str, cfg: OnboardConfig | None = None) -> tuple[TlogReader | UlogReader, str]:
-    """(iterable of Received, kind) for a .tlog or .ulg; LogError (exit 4) when unreadable."""
-    p = Path(path)
-    try:
-        with p.open("rb") as f:
-            head = f.read(len(ULOG_MAGIC))
-    except FileNotFoundError:
-        raise LogError(f"{p}: no such file") from None
-    except IsADirectoryError:
-        raise LogError(f"{p}: is a directory, not a log") from None
-    except OSError as exc:
-        raise LogError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    if head == ULOG_MAGIC or (p.suffix.lower() == ".ulg" and not head.startswith((b"\xfd", b"\xfe"))):
-        require_optional("pyulog", "ulog", "reading .ulg files")  # exit 7 when missing
-        from onboard.sources.ulog import read_ulog
-
-        return read_ulog(p), "ulog"
-    from onboard.sources.tlog import TlogReader
+    """(iterable of Received, kind) for a .tlog or .ulg; LogError (exit 4) when unreadable
+    (onboard.sources.logfile), read with the config's input trust (vehicle, signing key)."""
+    from onboard.sources.logfile import open_log_file
 
     target, key = input_trust(cfg) if cfg is not None else ((None, None), None)
-    return TlogReader(p, target=target, signing_key=key), "tlog"
+    return open_log_file(path, target=target, signing_key=key)
 
 
 def _make_sinks(cfg: OnboardConfig, *, default_stdout: bool) -> tuple[list[Sink], list[Sink]]:

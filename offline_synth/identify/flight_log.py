@@ -48,7 +48,6 @@ from onboard.records import (
     VfrHud,
 )
 
-ULOG_MAGIC = b"ULog\x01\x12\x35"
 MIN_DURATION_S = 30.0  # shorter logs cannot hold a trimmed leg and a maneuver
 
 
@@ -94,27 +93,11 @@ def _euler_of_quaternion(q: Sequence[float]) -> tuple[float, float, float]:
 
 
 def _records(path: Path) -> Iterable[Received]:
-    try:
-        with path.open("rb") as f:
-            head = f.read(len(ULOG_MAGIC))
-    except FileNotFoundError:
-        raise IdentifyError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise IdentifyError(f"{path}: is a directory, not a log") from None
-    except OSError as exc:
-        raise IdentifyError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    try:
-        if head == ULOG_MAGIC or path.suffix.lower() == ".ulg":
-            try:
-                from onboard.sources.ulog import read_ulog
-            except ImportError:
-                raise IdentifyError(
-                    f"{path}: reading .ulg files needs pyulog (pip install 'windgpc[ulog]')"
-                ) from None
-            return list(read_ulog(path))
-        from onboard.sources.tlog import TlogReader
+    from onboard.sources.logfile import open_log_file
 
-        return list(TlogReader(path))
+    try:
+        reader, _ = open_log_file(path)
+        return list(reader)
     except OnboardError as exc:
         raise IdentifyError(str(exc)) from None
 
