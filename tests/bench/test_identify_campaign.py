@@ -34,6 +34,14 @@ def test_sigma_ratio_is_median_sigma_over_sample_std() -> None:
     assert math.isnan(ic.sigma_ratio([0.0, 0.0], [0.0, 0.0]))  # 0 / 0: a coefficient with σ 0
 
 
+def test_rms_ratio_counts_the_bias() -> None:
+    # e = 3, 4: RMS about zero sqrt((9 + 16) / 2) = sqrt(12.5) (the sample std would be 0.71);
+    # median σ of 1, 3 = 2
+    assert ic.rms_ratio([1.0, 3.0], [3.0, 4.0]) == pytest.approx(2.0 / math.sqrt(12.5))
+    assert math.isnan(ic.rms_ratio([1.0], [0.0]))  # no error at all: no ratio
+    assert math.isnan(ic.rms_ratio([], []))
+
+
 def test_median_relative_error() -> None:
     # |1.1 - 1| / 1 = 0.1, 0 / 2 = 0, |2.7 - 3| / 3 = 0.1 -> median 0.1
     assert ic.median_rel_error([1.1, 2.0, 2.7], [1.0, 2.0, 3.0]) == pytest.approx(0.1)
