@@ -1,6 +1,9 @@
 #!/usr/bin/env python3
 """Acceptance bench of issue #16: identification of the airframe from one flight log.
 
+Longer than 700 lines because it holds the issue's three acceptance parts (the campaign, end to
+end, JSBSim) and their tables in one command, as the other acceptance benches do.
+
 Three parts, each from sitl flights kept in --work (a re-run reuses a flight whose files exist):
 
 1. Campaign (`--flights N`, default 20; sitl seeds --seed-base .. +N-1, default 2000-2019, apart
