@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from scipy.signal import lfilter, lfilter_zi
 
 from offline_synth.airframe import COEFFICIENT_NAMES, Airframe
-from offline_synth.dynamics import aero_coefficients
+from offline_synth.dynamics import R_ned_from_body, aero_coefficients
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.fourier import WindowTransform, window_frequencies_hz
 from offline_synth.identify.maneuvers import Window
@@ -74,7 +74,6 @@ class EquationData:
     X: NDArray[np.complex128]  # (n_bins, n_params): ratio, regressors, then one bias per window
     params: tuple[str, ...]
     freqs_hz: NDArray[np.float64]
-    window_of_bin: NDArray[np.int64]
     n_windows: int
 
 
@@ -186,16 +185,7 @@ class BodySignals:
 
 def body_signals(log: FlightLog, af: Airframe) -> BodySignals:
     """The equations' signals of ``log`` (the surfaces as commanded: see PreparedEquation)."""
-    phi, th, psi = log.euler_rad.T
-    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th), np.cos(psi), np.sin(psi)
-    # R_ned_from_body (ZYX), stacked (n, 3, 3)
-    R = np.array(
-        [
-            [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
-            [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
-            [-st, sf * ct, cf * ct],
-        ]
-    ).transpose(2, 0, 1)
+    R = R_ned_from_body(*log.euler_rad.T).transpose(2, 0, 1)  # Eq. (5), stacked (n, 3, 3)
     vel_b = np.einsum("kji,kj->ki", R, log.vel_ned_mps)
     g_b = np.einsum("kji,j->ki", R, np.array([0.0, 0.0, af.trim.gravity_mps2]))
     w = log.rates_radps
@@ -262,8 +252,7 @@ class PreparedEquation:
         params = (RATIO[self.name], *(f"{self.name}:{r}" for r in regs), *(f"bias{j}" for j in range(nw)))
         y = np.concatenate([w.y for w in self.windows])
         fs = np.concatenate([w.freqs_hz for w in self.windows])
-        wob = np.concatenate([np.full(len(w.y), j) for j, w in enumerate(self.windows)])
-        return EquationData(self.name, y, X, params, fs, wob, nw)
+        return EquationData(self.name, y, X, params, fs, nw)
 
 
 def prepare_equation(

@@ -52,10 +52,6 @@ class Fit:
     def colour_factor(self) -> NDArray[np.float64]:
         return np.sqrt(np.diag(self.cov) / np.diag(self.cov_white))
 
-    def correlation(self) -> NDArray[np.float64]:
-        s = self.sigma
-        return self.cov / np.outer(s, s)
-
 
 def _smoothed_spectrum(
     freqs: NDArray[np.float64], power: NDArray[np.float64], band_hz: float

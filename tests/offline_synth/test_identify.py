@@ -27,7 +27,7 @@ import pytest
 
 from offline_synth.airframe import load_airframe
 from offline_synth.cli import main
-from offline_synth.dynamics import ModelConstants, derivatives, forces_moments
+from offline_synth.dynamics import ModelConstants, R_ned_from_body, derivatives, forces_moments
 from offline_synth.identify.equations import ServoModel, servo_response
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.run import IdentifyConfig, identify, identify_logs
@@ -79,15 +79,7 @@ def _model_flight(servo_tau_s: float = 0.0, backlash_rad: float = 0.0) -> Flight
         x[k + 1] = xk
     u = tr.u + surf
     acc = np.array([forces_moments(x[k], u[k], tr.theta, tr.rho_kg_m3, mc)[0] for k in range(n)]) / af.mass_kg
-    phi, th, psi = x[:, 3], x[:, 4], x[:, 5]
-    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th), np.cos(psi), np.sin(psi)
-    R = np.array(
-        [
-            [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
-            [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
-            [-st, sf * ct, cf * ct],
-        ]
-    ).transpose(2, 0, 1)
+    R = R_ned_from_body(x[:, 3], x[:, 4], x[:, 5]).transpose(2, 0, 1)
     vel = np.einsum("kij,kj->ki", R, x[:, 6:9])  # still air: ground velocity = R v_r
     return FlightLog(
         "model-flight",
