@@ -43,6 +43,7 @@ from typing import Any
 
 import pytest
 
+from onboard.sources.tlog import TlogReader
 from sitl.demo import _free_udp_port, _wait_listening
 from sitl.faults import parse_faults
 from sitl.scenario import FlightConfig, FlightSummary, fly, message_ids
@@ -348,11 +349,23 @@ def test_throttled_streams(tmp_path: Path) -> None:
 
 def test_garbage_burst(tmp_path: Path) -> None:
     """3 s of garbled frames plus junk with start markers: no frame is invented (every
-    injected byte is discarded as junk), rows inside are 'stale: attitude', recovery within
-    1 s, wind carried."""
-    run = fly_into_runtime(tmp_path, [f"garbage@{T_FAULT}:{D_FAULT}"])
+    injected byte that arrives is discarded as junk; exactly, on the tlog of the same bytes),
+    rows inside are 'stale: attitude', recovery within 1 s, wind carried."""
+    run = fly_into_runtime(tmp_path, [f"garbage@{T_FAULT}:{D_FAULT}"], tlog=True)
     check_common(run)
     dec = run.summary["source"]["decoder"]
-    assert dec["junk_bytes"] == run.flight.faults["junk_bytes"] > 0
+    injected = run.flight.faults["junk_bytes"]
+    # The same bytes replayed from the tlog sitl writes after the fault injector: every injected
+    # byte is junk there too, plus the 8-byte tlog time stamps the reader skips inside the
+    # garbled stretch (a whole number of them, at most one per garbled frame and one more).
+    reader = TlogReader(tmp_path / "flight.tlog")
+    for _ in reader:
+        pass
+    extra = reader.counters["junk_bytes"] - injected
+    assert extra % 8 == 0 and 0 <= extra <= 8 * (run.flight.faults["garbled"] + 1)
+    # Live, the flight runs as fast as it can into a UDP socket and a loaded machine drops
+    # datagrams: at most the injected bytes are junk, and all of them but what the link lost.
+    lost = reader.counters["bytes_in"] - extra - dec["bytes_in"]
+    assert lost >= 0 and injected - lost <= dec["junk_bytes"] <= injected
     assert dec["bad_crc"] + dec["bad_data"] + dec["unknown_msgid"] > 0
     check_outage(run, T_FAULT, T_FAULT + D_FAULT, "stale: attitude")
