@@ -83,7 +83,7 @@ REL_ERR_GOAL = 0.10  # issue #16: median relative error on KEY_COEFFICIENTS
 E2E_RMS_GOAL = 0.20  # issue #16: RMS(identified) within 20 % of RMS(true θ)
 E2E_COVERAGE_GOAL = 0.05  # issue #16: ±2σ coverage within 0.05 of the true θ's
 OTHER_BENCH_SEEDS = (range(900, 905), range(1000, 1100))  # e2e_accuracy, calibration
-REPORT_FORMAT = "windgpc-identify-report/1"
+REPORT_FORMATS = ("windgpc-identify-report/1", "windgpc-identify-report/2")  # /2 adds axial, thrust_scale
 MTD_GAIN = REPO / "onboard" / "data" / "mtd_gpc_va.npz"
 CRUISE_WIND = "3,-2,0"
 
@@ -214,8 +214,9 @@ def pooled_coverage(pairs: Sequence[Pair], identified_only: bool = False) -> tup
 
 def pairs_of(report: dict[str, Any], theta: dict[str, float], seed: int) -> list[Pair]:
     """The pairs of one flight: every reported coefficient that has a true value."""
-    if report.get("format") != REPORT_FORMAT:
-        raise ValueError(f"report format {report.get('format')!r}, expected {REPORT_FORMAT!r}")
+    if report.get("format") not in REPORT_FORMATS:
+        fmt = report.get("format")
+        raise ValueError(f"report format {fmt!r}, expected one of {', '.join(REPORT_FORMATS)}")
     out = []
     for name, c in report["coefficients"].items():
         if name in theta:

@@ -2,8 +2,10 @@
 
 The airframe file is the base's own TOML text with each identified coefficient's line in its
 ``[coefficients]`` table replaced (mean = the estimate, std = its sigma, Gaussian; the old
-values in a comment) and a header saying how it was made; everything else (mass, geometry,
-propulsion, actuators, trim, the coefficients not identified) is the base's, byte for byte. It
+values in a comment), the thrust coefficients of its ``[propulsion]`` table (``ct0`` or
+``ct``) times the identified thrust scale when one is written, and a header saying how it was
+made; everything else (mass, geometry, actuators, trim, the coefficients not identified) is the
+base's, byte for byte. It
 is loaded back (offline_synth.airframe.load_airframe) and trimmed before identify reports
 success, so a file identify writes always feeds ``synth``.
 """
@@ -16,10 +18,13 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from offline_synth.errors import IdentifyError
+from offline_synth.identify.axial import BLOCK_S as AXIAL_BLOCK_S
 from offline_synth.identify.run import IdentifyResult, ServoFit
 
-REPORT_FORMAT = "windgpc-identify-report/1"
+REPORT_FORMAT = "windgpc-identify-report/2"  # /2: "axial" and "thrust_scale" (/1 had neither)
 _BUILTIN = Path(__file__).resolve().parent.parent / "data" / "mtd.toml"
 
 
@@ -42,16 +47,36 @@ def _num(x: float) -> str:
     return repr(v + 0.0)
 
 
+def _scaled_thrust_line(line: str, scale: float) -> str | None:
+    """``ct0 = x`` or ``ct = [..]`` of the [propulsion] table times ``scale``; None for another line."""
+    m = re.match(r"^(\s*)(ct0|ct)\s*=\s*([^#]*?)\s*(#.*)?$", line)
+    if m is None:
+        return None
+    old = m.group(3)
+    vals = [float(v) for v in old.strip("[]").split(",") if v.strip()]
+    new = [_num(v * scale) for v in vals]
+    rhs = f"[{', '.join(new)}]" if old.startswith("[") else new[0]
+    return f"{m.group(1)}{m.group(2)} = {rhs}  # identified thrust scale {scale:.4f}; base {old}"
+
+
 def airframe_text(result: IdentifyResult, command: str) -> str:
     """The identified airframe file (module docstring)."""
     text = base_text(result)
     lines = text.splitlines()
-    in_coef = False
+    in_coef = in_prop = False
     done: set[str] = set()
+    ts = result.thrust_scale
     for i, line in enumerate(lines):
         s = line.strip()
         if s.startswith("["):
             in_coef = s.split("#")[0].strip() == "[coefficients]"
+            in_prop = s.split("#")[0].strip() == "[propulsion]"
+            continue
+        if in_prop and ts is not None and ts.written:
+            new = _scaled_thrust_line(line, ts.scale)
+            if new is not None:
+                lines[i] = new
+                done.add("thrust")
             continue
         if not in_coef:
             continue
@@ -67,18 +92,25 @@ def airframe_text(result: IdentifyResult, command: str) -> str:
         )
         done.add(c.name)
     missing = [c.name for c in result.coefficients.values() if c.identified and c.name not in done]
+    if ts is not None and ts.written and "thrust" not in done:
+        missing.append("the thrust scale (no ct0 or ct line in [propulsion])")
     if missing:
         raise IdentifyError(
             f"{result.base.source}: no line for {', '.join(missing)} in its [coefficients] table"
         )
     lags = "; ".join(_servo_text(g, sf) for g, sf in result.servo.items())
-    ident = ", ".join(sorted(done)) or "none"
+    ident = ", ".join(sorted(done - {"thrust"})) or "none"
     header = [
         f"# Identified by `{command}`",
         f"# from {len(result.logs)} log(s): "
         + "; ".join(f"{Path(p).name} ({d:.0f} s, {n} maneuvers)" for p, d, n in result.logs),
         f"# base: {result.base.name} ({result.base.source}, sha256 {result.base.sha256[:12]})",
         f"# identified: {ident}; every other value is the base's. Servo lag: {lags}.",
+        *(
+            [f"# thrust: the base's times {ts.scale:.4f} +- {ts.sigma:.4f} (the axial force balance)."]
+            if ts is not None and ts.written
+            else []
+        ),
         "# Report: the --report JSON (fit quality, correlations, what could not be identified and why).",
         "",
     ]
@@ -143,6 +175,34 @@ def report_dict(result: IdentifyResult, command: str) -> dict[str, Any]:
             for c in result.coefficients.values()
         },
         "correlations": [{"a": a, "b": b, "r": r} for a, b, r in result.correlations],
+        "axial": _axial_dict(result),
+        "thrust_scale": None
+        if (t := result.thrust_scale) is None
+        else {"scale": t.scale, "sigma": t.sigma, "written": t.written, "reason": t.reason},
+    }
+
+
+def _axial_dict(result: IdentifyResult) -> dict[str, Any] | None:
+    ax = result.axial
+    if ax is None:
+        return None
+    return {
+        "blocks": ax.n_blocks,
+        "block_s": AXIAL_BLOCK_S,
+        "r_squared": ax.r_squared,
+        "residual_rms_N": ax.residual_rms_N,
+        "residual_lag1_correlation": ax.ar1,
+        "throttle_spread": ax.throttle_spread,
+        "mean_thrust_N": ax.thrust_N,
+        "parameters": {
+            p: {
+                "estimate": float(ax.theta[i]),
+                "sigma": float(ax.sigma[i]),
+                "sigma_from_base": float(np.sqrt(ax.cov_base[i, i])),
+            }
+            for i, p in enumerate(ax.params)
+        },
+        "thrust_scale_reason": ax.kt_reason,
     }
 
 
@@ -159,6 +219,15 @@ def summary_text(result: IdentifyResult) -> str:
             f"spectrum max/min {e.fit.spectrum_ratio:.1f} (1 = white), sigma x{cf.min():.2f}-{cf.max():.2f} "
             "for coloured residuals"
         )
+    if (ax := result.axial) is not None:
+        d, sd = ax.value("dCX0")
+        kt = "k_T {:.4f} +- {:.4f}".format(*ax.value("k_T")) if "k_T" in ax.params else ax.kt_reason
+        out.append(
+            f"axial balance: {ax.n_blocks} blocks of {AXIAL_BLOCK_S:g} s, R^2 {ax.r_squared:.4f}, residual "
+            f"{ax.residual_rms_N:.3f} N RMS; drag offset {d:+.4f} +- {sd:.4f}, thrust scale {kt}"
+        )
+    if (ts := result.thrust_scale) is not None:
+        out.append(f"thrust scale {ts.scale:.4f} +- {ts.sigma:.4f}: {'written' if ts.written else ts.reason}")
     out.append(f"{'coef':<5} {'estimate':>10} {'sigma':>9}   {'base':>9} {'base sd':>8}  status")
     for c in result.coefficients.values():
         if c.identified:

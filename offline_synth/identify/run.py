@@ -9,11 +9,14 @@
    derivatives (equations.convert); each converted sigma by the delta method, over the fits'
    covariances and the base's force-derivative covariance (finite differences: the conversion
    is a sum of products);
-4. a coefficient is *identified* when the flight's sigma is below the base's: otherwise the
+4. the axial force balance on every block of steady or manoeuvring flight (axial): the drag's
+   constant (CX0, or CD0 for a lift/drag file) and the thrust's scale k_T (the propulsion fit),
+   with the base's propulsion model's shape;
+5. a coefficient is *identified* when the flight's sigma is below the base's: otherwise the
    log holds less information on it than the base file did, and it keeps its base mean and
-   sigma, with the reason. Coefficients outside the moment equations (the force coefficients
-   CX*, CZ*, CY*, the moments' constants, the propulsion) keep their base values: they need the
-   flow angles or a propulsion model, which a gusty flight with a pitot alone does not give.
+   sigma, with the reason. The other force coefficients (CX* but the constant, CZ*, CY*) and
+   the moments' constants keep their base values: they need the flow angles, which a gusty
+   flight with a pitot alone does not give.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from numpy.typing import NDArray
 
 from offline_synth.airframe import COEFFICIENT_NAMES, Airframe
 from offline_synth.errors import IdentifyError
+from offline_synth.identify.axial import AxialFit, drag_offset_target, fit_axial
 from offline_synth.identify.equations import (
     FORCE_DERIVATIVES,
     BodySignals,
@@ -120,6 +124,19 @@ class IdentifyResult:
     base: Airframe
     config: IdentifyConfig
     servo: dict[str, ServoFit]  # per group of SERVO_GROUPINGS[config.servo_grouping]
+    axial: AxialFit | None = None  # the axial force balance (CX0 or CD0, the thrust scale)
+    thrust_scale: ThrustScale | None = None
+
+
+@dataclass(frozen=True)
+class ThrustScale:
+    """The propulsion fit: the base's thrust times ``scale`` (written to the file when
+    ``written``; its sigma only in the header and report: the schema's propulsion is certain)."""
+
+    scale: float
+    sigma: float
+    written: bool
+    reason: str
 
 
 Progress = Callable[[str], None]
@@ -389,11 +406,19 @@ def identify_logs(
             dn = _converted(_fit(pb, {**models, g: ServoModel(*lo)}), fd_mean, fd_cov, declared)[1]
             J[:, i] = [(up[k] - dn[k]) / (hi[i] - lo[i]) for k in conv_names]
         conv_cov = conv_cov + J @ sf.cov @ J.T
+    if progress is not None:
+        progress("fitting the axial force balance")
+    axial = fit_axial(
+        [(log, sig) for (log, _), sig in zip(pb.logs, pb.signals, strict=True)], base, alpha_trim
+    )
+    axial_results, thrust_scale = _axial_results(axial, base, alpha_trim)
     results: dict[str, CoefficientResult] = {}
     for c in base.coefficients:
         if not c.declared:
             continue
-        if c.name in conv_names:
+        if c.name in axial_results:
+            results[c.name] = axial_results[c.name]
+        elif c.name in conv_names:
             i = conv_names.index(c.name)
             est, sig = out0[c.name], float(np.sqrt(conv_cov[i, i]))
             poor = [e for e in _depends_on(c.name) if eqs[e].fit.r_squared < MIN_R_SQUARED]
@@ -422,7 +447,7 @@ def identify_logs(
         else:
             eq = _equation_of(c.name)
             reason = missing.get(eq, "") if eq else ""
-            reason = reason or "not in the moment equations (needs the flow angles or a propulsion model)"
+            reason = reason or "not in the moment equations or the axial balance (needs the flow angles)"
             results[c.name] = CoefficientResult(c.name, c.mean, c.std, False, c.mean, c.std, reason)
     corr: list[tuple[str, str, float]] = []
     if conv_names:
@@ -442,7 +467,44 @@ def identify_logs(
         base=base,
         config=cfg,
         servo=servo,
+        axial=axial,
+        thrust_scale=thrust_scale,
     )
+
+
+def _axial_results(
+    ax: AxialFit | None, base: Airframe, alpha_trim: float
+) -> tuple[dict[str, CoefficientResult], ThrustScale | None]:
+    """The drag constant's result and the thrust scale from the axial balance (axial); the
+    scale is written only with an identified drag constant (the two are one joint estimate)."""
+    target = drag_offset_target(base, alpha_trim)
+    if ax is None or target is None:
+        return {}, None
+    name, factor = target
+    c = base.coefficients[COEFFICIENT_NAMES.index(name)]
+    d, sd = ax.value("dCX0")
+    est, sig = c.mean + factor * d, abs(factor) * sd
+    if ax.r_squared < MIN_R_SQUARED:
+        why = (f"the axial balance does not hold (R^2 {ax.r_squared:.2f} < {MIN_R_SQUARED}: the log or the "
+               "base's model is wrong)")  # fmt: skip
+        ok = False
+    elif sig < c.std or c.std == 0.0:
+        why, ok = "identified", True
+    else:
+        why, ok = f"the flight's sigma {sig:.3g} is not below the base's {c.std:.3g}", False
+    res = CoefficientResult(
+        name, est if ok else c.mean, sig if ok else c.std, ok, c.mean, c.std, why, est, sig
+    )
+    scale = None
+    if "k_T" in ax.params:
+        k, sk = ax.value("k_T")
+        if not ok:
+            scale = ThrustScale(k, sk, False, f"not written: {name} is not identified ({why})")
+        elif base.propulsion.model == "thrust_table":
+            scale = ThrustScale(k, sk, False, "not written: scale the thrust table by it by hand")
+        else:
+            scale = ThrustScale(k, sk, True, "identified")
+    return {name: res}, scale
 
 
 def _depends_on(name: str) -> tuple[str, ...]:

@@ -88,7 +88,7 @@ def test_pooled_coverage_over_pairs() -> None:
 
 
 def test_pairs_of_reads_the_report_contract() -> None:
-    rep = {"format": "windgpc-identify-report/1", "coefficients": {
+    rep = {"format": "windgpc-identify-report/2", "coefficients": {
         "Cma": {"estimate": -0.45, "sigma": 0.01, "identified": True, "base_mean": -0.444,
                 "base_sigma": 0.027,
                 "reason": ""},
@@ -97,6 +97,8 @@ def test_pairs_of_reads_the_report_contract() -> None:
     (p,) = ic.pairs_of(rep, {"Cma": -0.44}, 7)  # CZ9 has no truth: no pair
     assert (p.name, p.seed, p.estimate, p.sigma, p.truth, p.identified, p.base_sigma) == (
         "Cma", 7, -0.45, 0.01, -0.44, True, 0.027)  # fmt: skip
+    rep1 = {**rep, "format": "windgpc-identify-report/1"}  # the previous format: still read
+    assert len(ic.pairs_of(rep1, {"Cma": -0.44}, 7)) == 1
     with pytest.raises(ValueError, match="report format"):
         ic.pairs_of({"format": "other/9", "coefficients": {}}, {}, 7)
 

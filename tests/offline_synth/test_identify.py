@@ -9,6 +9,9 @@ Expected values and their sources:
   names: identify's equations carry the pitot's qbar(t) (the gusts move it by +-10 %), and an
   open-loop linear flight, whose qbar is the trim's, differs from them at O(dV / V) (8-12 %
   on Cm* in a 120 s flight, measured): it would test the linearization, not identify;
+- the axial balance on the model's own flight with a throttle 3-2-1-1 (the accelerometer is the
+  model's force / m, Eq. (10)-(11)): CX0 within 1e-3 and the thrust scale 1 within 1 %, or
+  1 / 0.8 against a base whose ct0 is 0.8 of the flight's (thrust is linear in ct0);
 - a sitl identification flight (the nonlinear model, a Table 5 draw, light turbulence, through
   a real tlog): the draw's own coefficients (its truth sidecar) within 3 reported sigma and 10 %;
 - bad logs: the message names what is missing (no excitation, too short, no airspeed, no
@@ -28,7 +31,8 @@ import pytest
 from offline_synth.airframe import load_airframe
 from offline_synth.cli import main
 from offline_synth.dynamics import ModelConstants, R_ned_from_body, derivatives, forces_moments
-from offline_synth.identify.equations import ServoModel, servo_response
+from offline_synth.identify.axial import fit_axial
+from offline_synth.identify.equations import ServoModel, body_signals, servo_response
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.run import IdentifyConfig, identify, identify_logs
 from offline_synth.trim import trim
@@ -45,7 +49,7 @@ def _3211(t: np.ndarray, t0: float, dt: float, amp: float) -> np.ndarray:
     return amp * sign
 
 
-def _model_flight(servo_tau_s: float = 0.0, backlash_rad: float = 0.0) -> FlightLog:
+def _model_flight(servo_tau_s: float = 0.0, backlash_rad: float = 0.0, throttle: float = 0.0) -> FlightLog:
     """The MTD's nonlinear model (Eq. (13), offline_synth.dynamics.derivatives) flown open loop
     from its trim through 3-2-1-1s of 2 deg, in still air, noise-free: RK4 at 5 ms, each input
     held over its 10 ms log sample. The identify equations are this model's (module docstring
@@ -61,6 +65,7 @@ def _model_flight(servo_tau_s: float = 0.0, backlash_rad: float = 0.0) -> Flight
         du[:, 2] += _3211(t, t0, 0.3, amp)
         du[:, 1] += _3211(t, t0 + 10.0, 0.3, amp)
         du[:, 3] += _3211(t, t0 + 20.0, 0.5, amp)
+        du[:, 0] += _3211(t, t0 + 25.0, 1.0, throttle)  # a throttle 3-2-1-1 of `throttle`
     surf = du.copy()  # the surfaces; du is the command the log holds
     for j in (1, 2, 3):
         surf[:, j] = servo_response(du[:, j], dt, ServoModel(servo_tau_s, 0.0, backlash_rad))
@@ -108,6 +113,30 @@ def test_model_flight_gives_back_its_own_coefficients() -> None:
         assert e.fit.r_squared > 0.999
 
 
+def test_axial_balance_gives_back_the_drag_constant_and_the_thrust_scale() -> None:
+    """The model's own flight with a throttle 3-2-1-1 of 0.1: the axial balance is the model's
+    Eq. (10)-(11) exactly (the accelerometer is the model's force / m), so with the flight's own
+    airframe as the base CX0 comes back within 1e-3 and the thrust scale is 1 within 1 %; with
+    a base whose ct0 is 0.8 of the flight's (T is linear in ct0: offline_synth.dynamics.thrust_N)
+    the scale is 1 / 0.8 and CX0 unchanged. Without throttle motion the scale is not fitted."""
+    af = load_airframe(None)
+    at = trim(af).alpha_rad
+    log = _model_flight(throttle=0.1)
+    fit = fit_axial([(log, body_signals(log, af))], af, at)
+    assert fit is not None and fit.params == ("dCX0", "k_T")
+    assert fit.value("dCX0")[0] == pytest.approx(0.0, abs=1e-3)
+    assert fit.value("k_T")[0] == pytest.approx(1.0, rel=0.01)
+    weak = replace(af, propulsion=replace(af.propulsion, ct0=0.8 * af.propulsion.ct0))
+    fit = fit_axial([(log, body_signals(log, weak))], weak, at)
+    assert fit is not None
+    assert fit.value("k_T")[0] == pytest.approx(1.25, rel=0.01)
+    assert fit.value("dCX0")[0] == pytest.approx(0.0, abs=1e-3)
+    still = _model_flight()
+    fit = fit_axial([(still, body_signals(still, af))], af, at)
+    assert fit is not None and fit.params == ("dCX0",) and "throttle" in fit.kt_reason
+    assert fit.value("dCX0")[0] == pytest.approx(0.0, abs=1e-3)
+
+
 def test_servo_lag_is_estimated() -> None:
     af = load_airframe(None)
     res = identify_logs([_model_flight(servo_tau_s=0.04)], af)
@@ -148,21 +177,28 @@ def test_sitl_flight_identifies_its_draw(sitl_identify: Path, capsys: pytest.Cap
     assert "identified" in out and "wrote" in out
     truth = json.loads((d / "id.json").read_text())["theta"]
     rep = json.loads((d / "r.json").read_text())
-    assert rep["format"] == "windgpc-identify-report/1"
+    assert rep["format"] == "windgpc-identify-report/2"
     for name in MOMENT_COEFFS:
         c = rep["coefficients"][name]
         assert c["identified"], name
         err = c["estimate"] - truth[name]
         assert abs(err) <= 3 * c["sigma"], (name, c, truth[name])
         assert abs(err) <= 0.10 * abs(truth[name]), name
-    for name in ("CZa", "CYb", "CX0"):  # not in the moment equations: the base's, said so
+    for name in ("CZa", "CYb"):  # not in the moment equations: the base's, said so
         c = rep["coefficients"][name]
         assert not c["identified"] and "flow angles" in c["reason"]
+    # the axial balance: CX0 within 3 sigma of the draw's, the thrust (the base's: sitl flies the
+    # base's propulsion) within 3 sigma of 1, and the scale written into [propulsion]
+    c = rep["coefficients"]["CX0"]
+    assert c["identified"] and abs(c["estimate"] - truth["CX0"]) <= 3 * c["sigma"], (c, truth["CX0"])
+    ts = rep["thrust_scale"]
+    assert ts["written"] and abs(ts["scale"] - 1.0) <= 3 * ts["sigma"], ts
     # the written airframe loads, carries the estimates and feeds synth's first stage (trim)
     af = load_airframe(str(d / "id.toml"))
     by = {c.name: c for c in af.coefficients}
     assert by["Cmq"].mean == pytest.approx(rep["coefficients"]["Cmq"]["estimate"], rel=1e-5)
     assert by["CZa"].mean == -4.436  # the base's, untouched
+    assert af.propulsion.ct0 == pytest.approx(0.11 * ts["scale"], rel=1e-5)
 
 
 def _flight(tmp: Path, name: str, **kw: object) -> str:
