@@ -125,10 +125,35 @@ class _Blocks:
     log: NDArray[np.int64]  # the log of each block (for the lag-one correlation)
 
 
-def _specific_force(sig: BodySignals, dt: float) -> NDArray[np.float64]:
+def specific_force(sig: BodySignals, dt: float) -> NDArray[np.float64]:
+    """The accelerometer's, else the velocity's derivative form (equations' docstring)."""
     if sig.accel is not None:
         return sig.accel
     return np.gradient(sig.vel_b, dt, axis=0) + sig.coriolis_minus_g  # type: ignore[no-any-return]
+
+
+def log_alpha(
+    log: FlightLog, sig: BodySignals, af: Airframe, theta: NDArray[np.float64], alpha0: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(the stand-in alpha, the base's thrust along body x) of every sample: the normal force
+    with the base's thrust at the trim alpha, then once more at the stand-in's."""
+    f = specific_force(sig, log.dt_s)
+    V = np.maximum(log.airspeed_mps, 1.0)
+    qs = sig.qbar * af.area_m2
+    a = np.full(len(V), alpha0)
+    for _ in range(2):
+        tx, tz = _thrust_xz(af, sig.hats["dT"], V, a)
+        a = stand_in_alpha(
+            af, theta, (af.mass_kg * f[:, 2] - tz) / qs, sig.hats["q_hat"], sig.hats["de"], alpha0
+        )
+    return a, tx
+
+
+def block_means(x: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
+    """Means of ``x`` (samples along axis 0) over consecutive BLOCK_S blocks (the tail dropped)."""
+    n = max(1, round(BLOCK_S / dt))
+    nb = len(x) // n
+    return x[: nb * n].reshape(nb, n, *x.shape[1:]).mean(axis=1)  # type: ignore[no-any-return]
 
 
 def _blocks(
@@ -137,24 +162,17 @@ def _blocks(
     S, m = af.area_m2, af.mass_kg
     parts: list[NDArray[np.float64]] = []
     for li, (log, sig) in enumerate(logs):
-        n = max(1, round(BLOCK_S / log.dt_s))
-        nb = len(log.t_s) // n
-        if nb == 0:
+        if len(block_means(log.t_s, log.dt_s)) == 0:
             continue
-        f = _specific_force(sig, log.dt_s)
-        V = np.maximum(log.airspeed_mps, 1.0)
+        f = specific_force(sig, log.dt_s)
         qs = sig.qbar * S
         dT, de = sig.hats["dT"], sig.hats["de"]
-        # the normal force first with the base's thrust at the trim alpha, then at the stand-in's
-        a = np.full(len(V), alpha0)
-        for _ in range(2):
-            tx, tz = _thrust_xz(af, dT, V, a)
-            a = stand_in_alpha(af, theta, (m * f[:, 2] - tz) / qs, sig.hats["q_hat"], de, alpha0)
+        a, tx = log_alpha(log, sig, af, theta, alpha0)
         z = np.zeros_like(a)
         c_x = aero_coefficients(a, z, z, sig.hats["q_hat"], z, [dT, z, de, z], theta)[0]
         rows = np.stack([m * f[:, 0] - qs * c_x - tx, qs, tx, m * f[:, 0], dT], axis=1)
-        blk = rows[: nb * n].reshape(nb, n, rows.shape[1]).mean(axis=1)
-        parts.append(np.column_stack([blk, np.full(nb, li)]))
+        blk = block_means(rows, log.dt_s)
+        parts.append(np.column_stack([blk, np.full(len(blk), li)]))
     if not parts:
         e = np.zeros(0)
         return _Blocks(e, e, e, e, e, np.zeros(0, dtype=np.int64))
@@ -172,7 +190,8 @@ def _lsq(b: _Blocks, fit_kt: bool) -> tuple[NDArray[np.float64], NDArray[np.floa
     return th, X, res
 
 
-def _ar1(res: NDArray[np.float64], log: NDArray[np.int64]) -> float:
+def ar1(res: NDArray[np.float64], log: NDArray[np.int64]) -> float:
+    """The lag-one correlation of block residuals within each log, clipped to [0, AR1_CAP]."""
     same = log[1:] == log[:-1]
     if not np.any(same) or float(res @ res) == 0.0:
         return 0.0
@@ -181,10 +200,17 @@ def _ar1(res: NDArray[np.float64], log: NDArray[np.int64]) -> float:
 
 
 def fit_axial(
-    logs: Sequence[tuple[FlightLog, BodySignals]], af: Airframe, alpha_trim_rad: float
+    logs: Sequence[tuple[FlightLog, BodySignals]],
+    af: Airframe,
+    alpha_trim_rad: float,
+    theta: NDArray[np.float64] | None = None,
+    theta_std: NDArray[np.float64] | None = None,
 ) -> AxialFit | None:
-    """The axial balance of ``logs`` (module docstring); None when no log holds a block."""
-    th0 = af.theta_mean
+    """The axial balance of ``logs`` (module docstring) about the coefficients ``theta`` with
+    sigmas ``theta_std`` (default: the base's; identify passes the lift constant it identified);
+    None when no log holds a block."""
+    th0 = af.theta_mean if theta is None else theta
+    sd0 = af.theta_std if theta_std is None else theta_std
     b = _blocks(logs, af, th0, alpha_trim_rad)
     if b.y.size < 3:
         return None
@@ -205,7 +231,7 @@ def fit_axial(
         th, res, cov_fit, r1 = _fit_blocks(b, fit_kt)
     # the base coefficients' part: each moved by its sigma (the fit is linear in the blocks)
     cov_base = np.zeros_like(cov_fit)
-    for i, s in enumerate(af.theta_std):
+    for i, s in enumerate(sd0):
         if s == 0.0 or af.coefficients[i].name in ("CX0", "CD0"):
             continue
         e = th0.copy()
@@ -235,7 +261,7 @@ def _fit_blocks(
     """(theta, residual, covariance, lag-one correlation) of the blocks' least squares."""
     th, X, res = _lsq(b, fit_kt)
     dof = max(b.y.size - X.shape[1], 1)
-    r1 = _ar1(res, b.log)
+    r1 = ar1(res, b.log)
     cov = float(res @ res) / dof * np.linalg.inv(X.T @ X) * (1.0 + r1) / (1.0 - r1)
     return th, res, cov, r1
 

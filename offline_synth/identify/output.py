@@ -176,6 +176,33 @@ def report_dict(result: IdentifyResult, command: str) -> dict[str, Any]:
         },
         "correlations": [{"a": a, "b": b, "r": r} for a, b, r in result.correlations],
         "axial": _axial_dict(result),
+        "incidence": None
+        if (inc := result.incidence) is None
+        else {
+            "blocks": inc.n_blocks,
+            "alpha_offset_rad": inc.offset_rad,
+            "alpha_offset_sigma_rad": inc.offset_sigma_rad,
+            "dCZ0": inc.dCZ0,
+            "dCZ0_sigma": inc.dCZ0_sigma,
+            "residual_lag1_correlation": inc.ar1,
+            "winds_ned_mps": [list(w) for w in inc.winds_ned_mps],
+            "logs_not_used": list(inc.skipped),
+        },
+        "side_force": None
+        if (sd := result.sideslip) is None
+        else {
+            "method": sd.method,
+            "windows": sd.n_windows,
+            "bins": sd.n_bins,
+            "r_squared": sd.r_squared,
+            "CYb": sd.CYb,
+            "CYb_sigma": sd.CYb_sigma,
+            "CYb_sigma_fit": sd.CYb_sigma_fit,
+            "CYb_sigma_wind": sd.CYb_sigma_wind,
+            "colour_factor": sd.colour_factor,
+            "parameters": {p: {"estimate": sd.value(p)[0], "sigma_fit": sd.value(p)[1]} for p in sd.params},
+            "winds_ned_mps": [[float(x) for x in w.wind_ned_mps] for w in sd.winds],
+        },
         "thrust_scale": None
         if (t := result.thrust_scale) is None
         else {"scale": t.scale, "sigma": t.sigma, "written": t.written, "reason": t.reason},
@@ -225,6 +252,18 @@ def summary_text(result: IdentifyResult) -> str:
         out.append(
             f"axial balance: {ax.n_blocks} blocks of {AXIAL_BLOCK_S:g} s, R^2 {ax.r_squared:.4f}, residual "
             f"{ax.residual_rms_N:.3f} N RMS; drag offset {d:+.4f} +- {sd:.4f}, thrust scale {kt}"
+        )
+    if (inc := result.incidence) is not None:
+        out.append(
+            f"lift constant: the stand-in alpha {math.degrees(inc.offset_rad):+.2f} +- "
+            f"{math.degrees(inc.offset_sigma_rad):.2f} deg from the flight path's over {inc.n_blocks} "
+            f"blocks: dCZ0 {inc.dCZ0:+.4f} +- {inc.dCZ0_sigma:.4f}"
+        )
+    if (ss := result.sideslip) is not None:
+        out.append(
+            f"side force ({ss.method.upper()}, kinematic sideslip): {ss.n_windows} windows, {ss.n_bins} "
+            f"bins, R^2 {ss.r_squared:.2f}; CYb {ss.CYb:.4f} +- {ss.CYb_sigma:.4f} (the wind's part "
+            f"{ss.CYb_sigma_wind:.4f})"
         )
     if (ts := result.thrust_scale) is not None:
         out.append(f"thrust scale {ts.scale:.4f} +- {ts.sigma:.4f}: {'written' if ts.written else ts.reason}")

@@ -1,4 +1,4 @@
-"""identify: logs -> the airframe's moment coefficients with honest sigmas (issue #16).
+"""identify: logs -> the airframe's coefficients with honest sigmas (issue #16).
 
 1. read each log through the runtime's decoders (flight_log), find its maneuver windows
    (maneuvers);
@@ -11,12 +11,13 @@
    is a sum of products);
 4. the axial force balance on every block of steady or manoeuvring flight (axial): the drag's
    constant (CX0, or CD0 for a lift/drag file) and the thrust's scale k_T (the propulsion fit),
-   with the base's propulsion model's shape;
+   with the base's propulsion model's shape, about the lift constant (CZ0 or CL0) that the
+   stand-in alpha's offset from the flight path's gives (incidence); CYb from the side-force
+   equation with the kinematic sideslip (sideslip), before step 3 so that Clb and Cnb carry it;
 5. a coefficient is *identified* when the flight's sigma is below the base's: otherwise the
    log holds less information on it than the base file did, and it keeps its base mean and
-   sigma, with the reason. The other force coefficients (CX* but the constant, CZ*, CY*) and
-   the moments' constants keep their base values: they need the flow angles, which a gusty
-   flight with a pitot alone does not give.
+   sigma, with the reason. The other force derivatives (CZa, the CX alpha terms, the CY
+   rate and control terms) and the moments' constants keep their base values.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from offline_synth.identify.equations import (
     servo_response,
 )
 from offline_synth.identify.flight_log import FlightLog, read_flight_log
+from offline_synth.identify.incidence import IncidenceFit, fit_incidence, lift_offset_target
 from offline_synth.identify.maneuvers import (
     BUSY_RAD,
     ManeuverConfig,
@@ -51,6 +53,8 @@ from offline_synth.identify.maneuvers import (
     segment_windows,
 )
 from offline_synth.identify.regression import Fit, fit_complex
+from offline_synth.identify.sideslip import F_MAX_HZ as SIDESLIP_F_MAX_HZ
+from offline_synth.identify.sideslip import SideslipResult, identify_sideslip
 from offline_synth.trim import trim
 
 # servo groupings: group -> (its equations, its surfaces). "joint": one servo model for every
@@ -126,6 +130,8 @@ class IdentifyResult:
     servo: dict[str, ServoFit]  # per group of SERVO_GROUPINGS[config.servo_grouping]
     axial: AxialFit | None = None  # the axial force balance (CX0 or CD0, the thrust scale)
     thrust_scale: ThrustScale | None = None
+    incidence: IncidenceFit | None = None  # the lift's constant (CZ0 or CL0)
+    sideslip: SideslipResult | None = None  # the side-force fit (CYb)
 
 
 @dataclass(frozen=True)
@@ -391,6 +397,14 @@ def identify_logs(
         progress("fitting the pitch, roll and yaw equations")
     eqs = _fit(pb, models)
     missing = pb.missing
+    side, side_why = _sideslip(pb, items, base, models, cfg, progress)
+    if side is not None and side.CYb_sigma < base.coefficients[COEFFICIENT_NAMES.index("CYb")].std:
+        # beta's scale from the side-force fit: CY_b's mean and sigma in every conversion (Clb, Cnb)
+        j = FORCE_DERIVATIVES.index("CY_b")
+        fd_mean, fd_cov = fd_mean.copy(), fd_cov.copy()
+        fd_mean[j] = side.CYb
+        fd_cov[j, :] = fd_cov[:, j] = 0.0
+        fd_cov[j, j] = side.CYb_sigma**2
     conv_names, out0, conv_cov = _converted(eqs, fd_mean, fd_cov, declared)
     for g, sf in servo.items():  # each servo model's own uncertainty, to first order
         if not conv_names or not np.any(sf.cov):
@@ -407,11 +421,21 @@ def identify_logs(
             J[:, i] = [(up[k] - dn[k]) / (hi[i] - lo[i]) for k in conv_names]
         conv_cov = conv_cov + J @ sf.cov @ J.T
     if progress is not None:
-        progress("fitting the axial force balance")
-    axial = fit_axial(
-        [(log, sig) for (log, _), sig in zip(pb.logs, pb.signals, strict=True)], base, alpha_trim
+        progress("fitting the lift's constant and the axial force balance")
+    steady_logs = [(log, sig) for (log, _), sig in zip(pb.logs, pb.signals, strict=True)]
+    ja = FORCE_DERIVATIVES.index("CZ_a")
+    incidence = fit_incidence(
+        steady_logs, base, alpha_trim, (float(fd_mean[ja]), float(np.sqrt(fd_cov[ja, ja])))
     )
+    lift_result, theta1, std1 = _lift_result(incidence, base, alpha_trim)
+    axial = fit_axial(steady_logs, base, alpha_trim, theta1, std1)
     axial_results, thrust_scale = _axial_results(axial, base, alpha_trim)
+    axial_results.update(lift_result)
+    if side is not None:
+        axial_results["CYb"] = _side_result(side, base)
+    elif side_why:
+        c = base.coefficients[COEFFICIENT_NAMES.index("CYb")]
+        axial_results["CYb"] = CoefficientResult("CYb", c.mean, c.std, False, c.mean, c.std, side_why)
     results: dict[str, CoefficientResult] = {}
     for c in base.coefficients:
         if not c.declared:
@@ -469,7 +493,58 @@ def identify_logs(
         servo=servo,
         axial=axial,
         thrust_scale=thrust_scale,
+        incidence=incidence,
+        sideslip=side,
     )
+
+
+def _sideslip(
+    pb: _Problem,
+    items: Sequence[tuple[FlightLog, list[Window]]],
+    base: Airframe,
+    models: dict[str, ServoModel],
+    cfg: IdentifyConfig,
+    progress: Progress | None,
+) -> tuple[SideslipResult | None, str]:
+    """The side-force fit with the kinematic sideslip (sideslip), or why there is none."""
+    if "roll" not in pb.prepared:
+        return None, ""
+    if progress is not None:
+        progress("fitting the side force against the kinematic sideslip")
+    g = next(k for k, (names, _) in pb.groups.items() if "roll" in names)
+    try:
+        return identify_sideslip(items, base, models[g], f_max_hz=min(SIDESLIP_F_MAX_HZ, cfg.f_max_hz)), ""
+    except IdentifyError as exc:
+        return None, f"no side-force fit: {exc}"
+
+
+def _side_result(side: SideslipResult, base: Airframe) -> CoefficientResult:
+    c = base.coefficients[COEFFICIENT_NAMES.index("CYb")]
+    est, sig = side.CYb, side.CYb_sigma
+    if sig < c.std or c.std == 0.0:
+        return CoefficientResult("CYb", est, sig, True, c.mean, c.std, "identified", est, sig)
+    why = f"the flight's sigma {sig:.3g} is not below the base's {c.std:.3g}"
+    return CoefficientResult("CYb", c.mean, c.std, False, c.mean, c.std, why, est, sig)
+
+
+def _lift_result(
+    inc: IncidenceFit | None, base: Airframe, alpha_trim: float
+) -> tuple[dict[str, CoefficientResult], NDArray[np.float64], NDArray[np.float64]]:
+    """The lift constant's result (incidence) and the coefficients and sigmas the axial balance
+    is then fitted about (the base's, with the lift constant identified if it is)."""
+    th, sd = base.theta_mean.copy(), base.theta_std.copy()
+    target = lift_offset_target(base, alpha_trim)
+    if inc is None or target is None:
+        return {}, th, sd
+    name, factor = target
+    i = COEFFICIENT_NAMES.index(name)
+    c = base.coefficients[i]
+    est, sig = c.mean + factor * inc.dCZ0, abs(factor) * inc.dCZ0_sigma
+    if sig < c.std or c.std == 0.0:
+        th[i], sd[i] = est, sig
+        return {name: CoefficientResult(name, est, sig, True, c.mean, c.std, "identified", est, sig)}, th, sd
+    why = f"the flight's sigma {sig:.3g} is not below the base's {c.std:.3g}"
+    return {name: CoefficientResult(name, c.mean, c.std, False, c.mean, c.std, why, est, sig)}, th, sd
 
 
 def _axial_results(

@@ -11,7 +11,8 @@ Expected values and their sources:
   on Cm* in a 120 s flight, measured): it would test the linearization, not identify;
 - the axial balance on the model's own flight with a throttle 3-2-1-1 (the accelerometer is the
   model's force / m, Eq. (10)-(11)): CX0 within 1e-3 and the thrust scale 1 within 1 %, or
-  1 / 0.8 against a base whose ct0 is 0.8 of the flight's (thrust is linear in ct0);
+  1 / 0.8 against a base whose ct0 is 0.8 of the flight's (thrust is linear in ct0); the lift
+  constant from the flight path's alpha: 0, or +0.05 against a base 0.05 lower (C_Z linear in alpha);
 - a sitl identification flight (the nonlinear model, a Table 5 draw, light turbulence, through
   a real tlog): the draw's own coefficients (its truth sidecar) within 3 reported sigma and 10 %;
 - bad logs: the message names what is missing (no excitation, too short, no airspeed, no
@@ -28,12 +29,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offline_synth.airframe import load_airframe
+from offline_synth.airframe import COEFFICIENT_NAMES, Airframe, load_airframe
 from offline_synth.cli import main
 from offline_synth.dynamics import ModelConstants, R_ned_from_body, derivatives, forces_moments
 from offline_synth.identify.axial import fit_axial
 from offline_synth.identify.equations import ServoModel, body_signals, servo_response
 from offline_synth.identify.flight_log import FlightLog
+from offline_synth.identify.incidence import fit_incidence
 from offline_synth.identify.run import IdentifyConfig, identify, identify_logs
 from offline_synth.trim import trim
 from sitl.faults import parse_faults
@@ -137,6 +139,30 @@ def test_axial_balance_gives_back_the_drag_constant_and_the_thrust_scale() -> No
     assert fit.value("dCX0")[0] == pytest.approx(0.0, abs=1e-3)
 
 
+def test_lift_constant_from_the_flight_path() -> None:
+    """The model's own flight in still air: the kinematic alpha is the true one, and the
+    stand-in's is too with the flight's own airframe, so dCZ0 = 0 (within 2e-3, the accelerometer
+    being the model's force); against a base whose CZ0 is 0.05 lower, C_Z linear in alpha makes
+    the stand-in's offset exactly (CZ0 - CZ0_base) / CZa, so dCZ0 = +0.05 (within 2e-3)."""
+    af = load_airframe(None)
+    at = trim(af).alpha_rad
+    log = _model_flight()
+    cza = (af.coefficients[COEFFICIENT_NAMES.index("CZa")].mean, 0.0)
+    inc = fit_incidence([(log, body_signals(log, af))], af, at, cza)
+    assert inc is not None and inc.dCZ0 == pytest.approx(0.0, abs=2e-3)
+    assert inc.dCZ0_sigma < 0.01
+    low = _with_mean(af, "CZ0", af.coefficients[COEFFICIENT_NAMES.index("CZ0")].mean - 0.05)
+    inc = fit_incidence([(log, body_signals(log, low))], low, trim(low).alpha_rad, cza)
+    assert inc is not None and inc.dCZ0 == pytest.approx(0.05, abs=2e-3)
+
+
+def _with_mean(af: Airframe, name: str, mean: float) -> Airframe:
+    i = COEFFICIENT_NAMES.index(name)
+    cs = list(af.coefficients)
+    cs[i] = replace(cs[i], mean=mean)
+    return replace(af, coefficients=tuple(cs))
+
+
 def test_servo_lag_is_estimated() -> None:
     af = load_airframe(None)
     res = identify_logs([_model_flight(servo_tau_s=0.04)], af)
@@ -184,9 +210,11 @@ def test_sitl_flight_identifies_its_draw(sitl_identify: Path, capsys: pytest.Cap
         err = c["estimate"] - truth[name]
         assert abs(err) <= 3 * c["sigma"], (name, c, truth[name])
         assert abs(err) <= 0.10 * abs(truth[name]), name
-    for name in ("CZa", "CYb"):  # not in the moment equations: the base's, said so
+    c = rep["coefficients"]["CZa"]  # no flow angle's scale: the base's, said so
+    assert not c["identified"] and "flow angles" in c["reason"]
+    for name in ("CYb", "Clb", "Cnb", "CZ0"):  # the side-force fit (beta's scale), the flight path's alpha
         c = rep["coefficients"][name]
-        assert not c["identified"] and "flow angles" in c["reason"]
+        assert c["identified"] and abs(c["estimate"] - truth[name]) <= 3 * c["sigma"], (name, c, truth[name])
     # the axial balance: CX0 within 3 sigma of the draw's, the thrust (the base's: sitl flies the
     # base's propulsion) within 3 sigma of 1, and the scale written into [propulsion]
     c = rep["coefficients"]["CX0"]
