@@ -32,6 +32,22 @@ Cnb = rho Clb. The force derivatives (CZa, CZq, CZde, CYb, CYp, ...) are the bas
 taken as the effective derivatives of its aerodynamic model at trim (so a schema-2 file's lift
 and drag terms count); their sigma enters every converted coefficient's sigma. A roll-moment
 term the base's model does not have (schema 1: Clr, Cldr) is exactly 0 in the conversion.
+
+Noisy regressors: the pitot's airspeed scales every qbar column (qbar = rho V^2 / 2, the hats
+c / 2V) and the gyros' rates are the hats; their white noise biases the fit towards zero
+(regression's errors in variables). Each window's N = E[dX^H dX] per bin, to first order:
+
+    N_ij = sum_s S_s sum_t h_is(t) h_js(t) dt^2 / dt,      h_is = d column_i(t) / d signal_s(t),
+
+(S_s the noise's two-sided spectral density at low frequency, s = V, p, q, r; for the qbar
+columns h_iV = 2 qbar L / V x the regressor (1, dT, surface) and qbar L / V x the hat, for a
+hat h_iw = qbar L len / 2V), summed over the window's bins. S_s is measured on the log
+(sensor_noise_psd): the level of the stream's spectrum in NOISE_BAND x its sample rate, above
+the aircraft's motion (light sitl turbulence: 5-15 % of the noise's level there), through the
+linear interpolation onto the grid (sinc^4) when the stream is slower than the grid. Not
+corrected (their effect measured below 0.1 %): the accelerometer in the ratio column (its
+spectrum is the surfaces' motion up to the control rate, not noise) and the yaw ratio column
+M_x (the gyros' derivative).
 """
 
 from __future__ import annotations
@@ -41,13 +57,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter, lfilter_zi
+from scipy.signal import lfilter, lfilter_zi, welch
 
 from offline_synth.airframe import COEFFICIENT_NAMES, Airframe
 from offline_synth.dynamics import R_ned_from_body, aero_coefficients
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.fourier import WindowTransform, window_frequencies_hz
-from offline_synth.identify.maneuvers import Window
+from offline_synth.identify.maneuvers import Window, merge_overlapping
 
 # effective force derivatives of the base model: (force index in aero_coefficients, variable)
 FORCE_DERIVATIVES = ("CZ_a", "CZ_q", "CZ_de", "CY_b", "CY_p", "CY_r", "CY_da", "CY_dr")
@@ -63,6 +79,9 @@ REGRESSORS = {
     "yaw": ("one", "p_hat", "r_hat", "da", "dr"),
 }
 RATIO = {"pitch": "k_m", "roll": "k_l", "yaw": "k_n"}
+HAT_RATE = {"p_hat": 0, "q_hat": 1, "r_hat": 2}  # the gyro axis of each non-dimensional rate
+NOISE_BAND = (0.15, 0.3)  # x the stream's sample rate: where a stream's spectrum is its noise's
+NOISE_SOURCES = ("V", "p", "q", "r")
 
 
 @dataclass(frozen=True)
@@ -75,6 +94,7 @@ class EquationData:
     params: tuple[str, ...]
     freqs_hz: NDArray[np.float64]
     n_windows: int
+    noise: NDArray[np.float64] | None = None  # N = E[dA^T dA] of the regressors (module docstring)
 
 
 def effective_force_derivatives(
@@ -181,6 +201,35 @@ class BodySignals:
     qbar: NDArray[np.float64]  # (n,) Pa
     hats: dict[str, NDArray[np.float64]]  # one, p_hat, q_hat, r_hat, dT, and the surface commands
     accel: NDArray[np.float64] | None  # (n, 3) the accelerometer's specific force, if logged
+    noise_psd: dict[str, float] | None = None  # NOISE_SOURCES' spectral densities (sensor_noise_psd)
+
+
+def noise_psd(x: NDArray[np.float64], dt_s: float, period_s: float) -> float:
+    """The two-sided low-frequency spectral density (unit^2 s) of the white noise on a stream
+    sampled every ``period_s`` and put on the ``dt_s`` grid: the median-averaged Welch spectrum
+    over NOISE_BAND x the stream's rate, divided by the linear interpolation's sinc^4 (period >
+    1.5 grid steps; a stream on the grid's own rate is white there); 0 when the band is not
+    below the grid's Nyquist frequency."""
+    T = max(period_s, dt_s)
+    lo, hi = NOISE_BAND[0] / T, NOISE_BAND[1] / T
+    nper = min(len(x), 512)
+    if hi > 0.5 / dt_s or nper < 64:
+        return 0.0
+    f, P = welch(x, fs=1.0 / dt_s, nperseg=nper, detrend="linear", average="median")
+    m = (f >= lo) & (f <= hi)
+    if not m.any():
+        return 0.0
+    resp = np.sinc(f[m] * T) ** 4 if T > 1.5 * dt_s else np.ones(int(m.sum()))
+    return float(np.mean(P[m] / resp) / 2.0)  # welch is one-sided
+
+
+def sensor_noise_psd(log: FlightLog) -> dict[str, float]:
+    """NOISE_SOURCES' spectral densities on ``log`` (airspeed, the three gyro rates)."""
+    dt = log.dt_s
+    out = {"V": noise_psd(log.airspeed_mps, dt, log.airspeed_period_s)}
+    for k, j in (("p", 0), ("q", 1), ("r", 2)):
+        out[k] = noise_psd(log.rates_radps[:, j], dt, log.rates_period_s)
+    return out
 
 
 def body_signals(log: FlightLog, af: Airframe) -> BodySignals:
@@ -203,9 +252,8 @@ def body_signals(log: FlightLog, af: Airframe) -> BodySignals:
         "de": log.inputs[:, 2],
         "dr": log.inputs[:, 3],
     }
-    return BodySignals(
-        vel_b, np.cross(w, vel_b) - g_b, w, np.cross(w, w @ I.T), qbar, hats, log.accel_frd_mps2
-    )
+    acc, psd = log.accel_frd_mps2, sensor_noise_psd(log)
+    return BodySignals(vel_b, np.cross(w, vel_b) - g_b, w, np.cross(w, w @ I.T), qbar, hats, acc, psd)
 
 
 @dataclass(frozen=True)
@@ -218,6 +266,10 @@ class _PreparedWindow:
     bias: NDArray[np.complex128]
     qbar_L: NDArray[np.float64]  # qbar S L over the window (the surfaces' factor)
     freqs_hz: NDArray[np.float64]
+    # (S_s, h_s): each noise source's density and the fixed columns' sensitivities (n_reg, n);
+    # the airspeed's first (its surface rows are filled in by data)
+    noise: tuple[tuple[float, NDArray[np.float64]], ...] = ()
+    dcol_dV: NDArray[np.float64] | None = None  # 2 qbar S L / V: a surface column's d/dV per rad
 
 
 @dataclass(frozen=True)
@@ -252,7 +304,23 @@ class PreparedEquation:
         params = (RATIO[self.name], *(f"{self.name}:{r}" for r in regs), *(f"bias{j}" for j in range(nw)))
         y = np.concatenate([w.y for w in self.windows])
         fs = np.concatenate([w.freqs_hz for w in self.windows])
-        return EquationData(self.name, y, X, params, fs, nw)
+        return EquationData(self.name, y, X, params, fs, nw, self._noise(surfaces, n_reg + nw))
+
+    def _noise(self, surfaces: Sequence[dict[str, NDArray[np.float64]]], n_cols: int) -> NDArray[np.float64]:
+        """N = E[dA^T dA] over the windows' bins (module docstring), (n_cols, n_cols)."""
+        N = np.zeros((n_cols, n_cols))
+        for w in self.windows:
+            for k, (psd, h) in enumerate(w.noise):
+                if psd <= 0.0:
+                    continue
+                if k == 0 and w.dcol_dV is not None:  # the airspeed: the surface columns' rows
+                    h = h.copy()
+                    for i, r in enumerate(self.regs):
+                        if r in SURFACES:
+                            h[1 + i] = w.dcol_dV * surfaces[w.log][r][w.sl]
+                m = h.shape[0]
+                N[:m, :m] += len(w.y) * psd * (h @ h.T) * w.transform.dt
+        return N
 
 
 def prepare_equation(
@@ -273,9 +341,7 @@ def prepare_equation(
     S, c, b, m = af.area_m2, af.chord_m, af.span_m, af.mass_kg
     out = []
     for li, (log, sig, windows) in enumerate(logs):
-        for win in windows:
-            if win.axis not in axes:
-                continue
+        for win in merge_overlapping(windows, axes):  # the same samples once
             sl = slice(win.k0, win.k1)
             t = log.t_s[sl]
             f = window_frequencies_hz(float(t[-1] - t[0]), f_min_hz, f_max_hz)
@@ -303,8 +369,31 @@ def prepare_equation(
                 elif r not in SURFACES:
                     cols.append(T.of(qL * sig.hats[r][sl]))
             fixed = np.stack(cols, axis=1)
-            out.append(_PreparedWindow(li, sl, T, y, fixed, T.of(np.ones(len(t))), qL, f))
+            V = np.maximum(log.airspeed_mps[sl], 1.0)  # as body_signals
+            noise = _noise_sensitivities(sig, sl, regs, qL, V, c, b)
+            ones = T.of(np.ones(len(t)))
+            out.append(_PreparedWindow(li, sl, T, y, fixed, ones, qL, f, noise, 2.0 * qL / V))
     return PreparedEquation(name, tuple(out), regs) if out else None
+
+
+def _noise_sensitivities(
+    sig: BodySignals, sl: slice, regs: Sequence[str], qL: NDArray[np.float64], V: NDArray[np.float64],
+    chord_m: float, span_m: float,
+) -> tuple[tuple[float, NDArray[np.float64]], ...]:  # fmt: skip
+    """(S_s, h_s) per NOISE_SOURCES (the airspeed first): d column / d signal over the window, the
+    ratio column's row and the surfaces' rows 0 (module docstring); () without the densities."""
+    if sig.noise_psd is None:
+        return ()
+    n = sl.stop - sl.start
+    hV = np.zeros((1 + len(regs), n))
+    hw = {k: np.zeros((1 + len(regs), n)) for k in "pqr"}
+    for i, r in enumerate(regs):
+        if r in ("one", "dT"):  # qbar L x: d/dV = 2 qbar L / V x
+            hV[1 + i] = 2.0 * qL / V * sig.hats[r][sl]
+        elif r in HAT_RATE:  # qbar L w len / 2V: d/dV = qbar L / V x hat, d/dw = qbar L len / 2V
+            hV[1 + i] = qL / V * sig.hats[r][sl]
+            hw["pqr"[HAT_RATE[r]]][1 + i] = qL * (chord_m if r == "q_hat" else span_m) / (2.0 * V)
+    return ((sig.noise_psd["V"], hV), *((sig.noise_psd[k], hw[k]) for k in "pqr"))
 
 
 def _alpha_dot_column(T: WindowTransform, sig: BodySignals, sl: slice, cm: float,

@@ -74,6 +74,8 @@ class FlightLog:
     rates_source: str
     accel_frd_mps2: NDArray[np.float64] | None = None  # (n, 3) the accelerometer's, when logged
     command_period_s: float = 0.0  # the actuator outputs' median sample period (0: not known)
+    rates_period_s: float = 0.0  # the body rates' median sample period (0: not known)
+    airspeed_period_s: float = 0.0  # the airspeed's median sample period (0: not known)
 
     @property
     def dt_s(self) -> float:
@@ -237,4 +239,6 @@ def read_flight_log(path: str | Path, actuators: InputReader, rate_hz: float = 2
         rates_source=rsrc,
         accel_frd_mps2=acc,
         command_period_s=float(np.median(np.diff(act[:, 0]))),
+        rates_period_s=float(np.median(np.diff(rates[:, 0]))),
+        airspeed_period_s=float(np.median(np.diff(air[:, 0]))),
     )

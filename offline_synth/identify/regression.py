@@ -22,6 +22,21 @@ A the stacked real and imaginary rows and a_k their rows of bin k,
 with S_vv(f) estimated from the residuals themselves, pooled over all windows within
 ``band_hz`` of f (a smoothed residual periodogram). White residuals give back s^2 (A^T A)^-1.
 ``colour_factor`` = corrected / white standard error, per parameter.
+
+Noisy regressors (errors in variables). Measured regressors X = X0 + dX bias least squares
+towards zero: E[A^T A] = A0^T A0 + N with N = E[dA^T dA], so theta is shrunk by (A0^T A0 + N)^-1
+A0^T A0, and the near-collinear rate and surface columns of a closed-loop flight amplify that
+(on the sitl campaign: the pitot's and the gyros' noise left Cm* 1 % small). Given N
+(equations.PreparedEquation.data: from the sensors' noise spectra), the bias-compensated
+estimate (Soderstrom, "Errors-in-variables methods in system identification", Automatica
+43, 2007, Sec. 5; Morelli & Klein ch. 5.2.4) is
+
+    theta = (A^T A - N)^-1 A^T b,
+
+the minimizer of |b - A theta|^2 - theta^T N theta, the noise-free residual's unbiased
+estimate (``Fit.noise_ssr`` = theta^T N theta). The correction is capped so that it removes at
+most half of A^T A along any direction (a noise estimate near the signal's own size is not
+trusted); the sandwich above then uses (A^T A - N)^-1 in place of (A^T A)^-1.
 """
 
 from __future__ import annotations
@@ -43,6 +58,7 @@ class Fit:
     r_squared: float
     dof: int
     spectrum_ratio: float  # max / min of the smoothed residual spectrum (1 for white residuals)
+    noise_ssr: float = 0.0  # theta^T N theta: the regressors' noise share of sum |residual|^2
 
     @property
     def sigma(self) -> NDArray[np.float64]:
@@ -67,14 +83,27 @@ def _smoothed_spectrum(
     return out
 
 
+MAX_NOISE_SHARE = 0.5  # the regressor-noise correction removes at most this share of A^T A
+
+
 def fit_complex(
-    y: NDArray[np.complex128], X: NDArray[np.complex128], freqs_hz: NDArray[np.float64], band_hz: float = 0.15
+    y: NDArray[np.complex128],
+    X: NDArray[np.complex128],
+    freqs_hz: NDArray[np.float64],
+    band_hz: float = 0.15,
+    noise: NDArray[np.float64] | None = None,
 ) -> Fit:
-    """OLS of y on X (complex, bin by bin) with the coloured-residual covariance."""
+    """OLS of y on X (complex, bin by bin) with the coloured-residual covariance; with ``noise``
+    (N = E[dA^T dA] of the stacked real rows, (p, p)) bias-compensated for noisy regressors."""
     A = np.concatenate([X.real, X.imag])
     b = np.concatenate([y.real, y.imag])
     n, p = A.shape
     AtA = A.T @ A
+    if noise is not None and np.any(noise):
+        # the largest share of A^T A the correction removes along a direction: max eig (A^T A)^-1 N
+        share = float(np.max(np.abs(np.linalg.eigvals(np.linalg.pinv(AtA) @ noise))))
+        noise = noise * min(1.0, MAX_NOISE_SHARE / share)
+        AtA = AtA - noise
     inv = np.linalg.pinv(AtA)
     theta = inv @ (A.T @ b)
     e = y - X @ theta
@@ -88,4 +117,5 @@ def fit_complex(
     ss = float(np.sum(np.abs(y - y.mean()) ** 2))
     r2 = 1.0 - float(np.sum(np.abs(e) ** 2)) / ss if ss > 0 else float("nan")
     ratio = float(S.max() / S.min()) if S.min() > 0 else float("inf")
-    return Fit(theta, cov, cov_white, e, r2, dof, ratio)
+    noise_ssr = float(theta @ noise @ theta) if noise is not None else 0.0
+    return Fit(theta, cov, cov_white, e, r2, dof, ratio, noise_ssr)

@@ -241,15 +241,20 @@ def _fit(
             continue
         ed = pe.data(surfaces)
         out[name] = EquationResult(
-            name, ed.params, fit_complex(ed.y, ed.X, ed.freqs_hz), ed.n_windows, len(ed.y)
+            name, ed.params, fit_complex(ed.y, ed.X, ed.freqs_hz, noise=ed.noise), ed.n_windows, len(ed.y)
         )
     return out
 
 
-def _profile_nll(eqs: dict[str, EquationResult]) -> float:
+def _profile_nll(eqs: dict[str, EquationResult], s2: dict[str, float] | None = None) -> float:
     """-log L of the equations, profiled over each one's residual variance (complex Gaussian
-    bins: n log s^2 + const)."""
-    return float(sum(e.n_bins * np.log(np.mean(np.abs(e.fit.residual) ** 2)) for e in eqs.values()))
+    bins: n log s^2 + const); with ``s2`` (each equation's residual variance per bin, held
+    fixed) the bins' -log L at that variance, sum (|e|^2 - noise_ssr) / s^2: the residual without
+    the regressors' noise (regression.Fit.noise_ssr), whose share would pull the servo model with
+    the bias the fits correct, at the likelihood's curvature."""
+    if s2 is None:
+        return float(sum(e.n_bins * np.log(np.mean(np.abs(e.fit.residual) ** 2)) for e in eqs.values()))
+    return float(sum((np.sum(np.abs(e.fit.residual) ** 2) - e.fit.noise_ssr) / s2[k] for k, e in eqs.items()))
 
 
 def _servo_search(pb: _Problem, group: str, progress: Progress | None) -> ServoFit:
@@ -264,15 +269,20 @@ def _servo_search(pb: _Problem, group: str, progress: Progress | None) -> ServoF
     names = pb.groups[group][0]
     others = {g: ServoModel() for g in pb.groups}
 
+    s2: dict[str, float] | None = None  # the residual variances, fixed after the first grid
+
     def nll(v: Sequence[float]) -> float:
         m = ServoModel(abs(float(v[0])), abs(float(v[1])), abs(float(v[2])))
-        return _profile_nll(_fit(pb, {**others, group: m}, names))
+        return _profile_nll(_fit(pb, {**others, group: m}, names), s2)
 
     if progress is not None:
         n = len(TAU_GRID_S) * len(DELAY_GRID_S) + (len(BACKLASH_GRID_RAD) - 1) * len(TAU_GRID_S[::3]) * len(
             DELAY_GRID_S[::2]
         )
         progress(f"servo model of the {group.replace('_', ' and ')} ({n} points, then refined)")
+    _, t0, d0 = min((nll((t, d, 0.0)), t, d) for t in TAU_GRID_S for d in DELAY_GRID_S)
+    eq0 = _fit(pb, {**others, group: ServoModel(t0, d0, 0.0)}, names)
+    s2 = {k: float(np.mean(np.abs(e.fit.residual) ** 2)) for k, e in eq0.items()}
     _, t0, d0 = min((nll((t, d, 0.0)), t, d) for t in TAU_GRID_S for d in DELAY_GRID_S)
     # backlash trades off against lag and delay: a coarse joint grid over the three
     coarse = [(nll((t, d, w)), t, d, w) for w in BACKLASH_GRID_RAD[1:] for t in TAU_GRID_S[::3]
@@ -289,12 +299,15 @@ def _servo_search(pb: _Problem, group: str, progress: Progress | None) -> ServoF
     res = minimize(nll_scaled, z0, method="Nelder-Mead",
                    options={"xatol": 1e-2, "fatol": 1e-4, "initial_simplex": simplex})  # fmt: skip
     z = np.abs(res.x)
-    # the Hessian by central differences (step 1 unit) about c, moved off the bounds (>= 0)
+    # the Hessian by central differences (step 1 unit) about c, moved off the bounds (>= 0); the
+    # diagonal by c +- 1 (c +- 2 would cross 0 for c < 2, where nll's |v| folds it back onto c)
     c = np.maximum(z, 1.0)
     H = np.zeros((3, 3))
     E = np.eye(3)
+    f_c = nll_scaled(c)
     for i in range(3):
-        for j in range(i, 3):
+        H[i, i] = nll_scaled(c + E[i]) - 2.0 * f_c + nll_scaled(c - E[i])
+        for j in range(i + 1, 3):
             H[i, j] = H[j, i] = (
                 nll_scaled(c + E[i] + E[j]) - nll_scaled(c + E[i] - E[j])
                 - nll_scaled(c - E[i] + E[j]) + nll_scaled(c - E[i] - E[j])
@@ -306,18 +319,6 @@ def _servo_search(pb: _Problem, group: str, progress: Progress | None) -> ServoF
     cov = (V @ np.diag(var) @ V.T) * np.outer(u, u)
     x = z * u
     return ServoFit(ServoModel(float(x[0]), float(x[1]), float(x[2])), cov)
-
-
-def _with_hold(sf: ServoFit, pb: _Problem) -> ServoFit:
-    """The servo fit with the commands' sample-and-hold timing added to the delay's variance:
-    where within its sample period T a logged command took effect is not in the log, so the
-    delay is known to +-T/2 at best (uniform: variance T^2 / 12). On the 20 sitl campaign
-    flights (bench/identify_campaign.py) the likelihood alone left a 1 % bias on Cm* outside
-    the sigmas."""
-    T = max((log.command_period_s for log, _ in pb.logs), default=0.0)
-    cov = sf.cov.copy()
-    cov[1, 1] += T**2 / 12.0
-    return ServoFit(sf.model, cov)
 
 
 def _converted(
@@ -386,7 +387,7 @@ def identify_logs(
     pb = _prepare(items, base, cfg)
     if cfg.servo is None:
         servo = {
-            g: _with_hold(_servo_search(pb, g, progress), pb)
+            g: _servo_search(pb, g, progress)
             for g in pb.groups
             if any(e in pb.prepared for e in pb.groups[g][0])
         }

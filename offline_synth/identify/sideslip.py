@@ -60,7 +60,7 @@ from offline_synth.errors import IdentifyError
 from offline_synth.identify.equations import ServoModel, servo_response
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.fourier import WindowTransform, window_frequencies_hz
-from offline_synth.identify.maneuvers import Window
+from offline_synth.identify.maneuvers import Window, merge_overlapping
 from offline_synth.identify.regression import Fit, _smoothed_spectrum, fit_complex
 
 SIDE_AXES = ("aileron", "rudder")  # the windows the side-force equation is fitted over
@@ -179,18 +179,9 @@ def excitation_steps(u: NDArray[np.float64], t_s: NDArray[np.float64], command_p
 
 
 def merged_side_windows(windows: Sequence[Window]) -> list[tuple[int, int]]:
-    """The samples [k0, k1) of the aileron and rudder windows, overlapping ones joined: the
-    autopilot's roll response to a rudder 3-2-1-1 is found as an aileron window inside the
-    rudder's (26 times on the 20 sitl flights), and the same bins twice would halve their
-    variance in the fit's covariance."""
-    spans = sorted((w.k0, w.k1) for w in windows if w.axis in SIDE_AXES)
-    out: list[tuple[int, int]] = []
-    for k0, k1 in spans:
-        if out and k0 < out[-1][1]:
-            out[-1] = (out[-1][0], max(out[-1][1], k1))
-        else:
-            out.append((k0, k1))
-    return out
+    """The samples [k0, k1) of the aileron and rudder windows, overlapping ones joined
+    (maneuvers.merge_overlapping)."""
+    return [(w.k0, w.k1) for w in merge_overlapping(windows, SIDE_AXES)]
 
 
 @dataclass(frozen=True)

@@ -380,3 +380,51 @@ def test_busy_inputs_use_the_whole_log() -> None:
     lateral = [w for w in ws if w.axis in ("aileron", "rudder")]
     assert len(lateral) == len(segment_windows(busy.t_s, "aileron")) == int(busy.duration_s // 8.0)
     assert sum(w.axis == "elevator" for w in ws) == 3  # the elevator's own maneuvers, kept
+
+
+def test_noisy_regressors_bias_compensated() -> None:
+    """Errors in variables, closed form: regressors X0 + dX with circular complex noise of known
+    covariance C per bin (N = n C) shrink ordinary least squares to E[theta] ~ (A0^T A0 + N)^-1
+    A0^T A0 theta; fit_complex with ``noise=N`` gives theta back. 400 draws: the mean within 4
+    of its standard errors (Monte Carlo), and the plain fit's shrinkage as the closed form's
+    within 10 %."""
+    from offline_synth.identify.regression import fit_complex
+
+    rng = np.random.default_rng(11)
+    n = 300
+    f = np.linspace(0.1, 2.0, n)
+    X0 = rng.normal(size=(n, 2)) + 1j * rng.normal(size=(n, 2))
+    X0[:, 1] = 0.95 * X0[:, 0] + 0.3 * X0[:, 1]  # nearly collinear, as rate and surface columns
+    theta = np.array([1.0, -2.0])
+    L = np.array([[0.25, 0.0], [0.1, 0.2]])  # dX = (n_re + j n_im) L^T / sqrt(2): C = L L^T
+    C = L @ L.T
+    A0 = np.concatenate([X0.real, X0.imag])
+    shrink = np.linalg.solve(A0.T @ A0 + n * C, A0.T @ A0 @ theta)
+    plain, corr = [], []
+    for _ in range(400):
+        dX = ((rng.normal(size=(n, 2)) + 1j * rng.normal(size=(n, 2))) @ L.T) / np.sqrt(2.0)
+        y = X0 @ theta + 0.05 * (rng.normal(size=n) + 1j * rng.normal(size=n))
+        plain.append(fit_complex(y, X0 + dX, f).theta)
+        corr.append(fit_complex(y, X0 + dX, f, noise=n * C).theta)
+    pm, cm = np.mean(plain, axis=0), np.mean(corr, axis=0)
+    se = np.std(corr, axis=0, ddof=1) / np.sqrt(len(corr))
+    assert np.all(np.abs(cm - theta) < 4 * se)
+    assert pm - theta == pytest.approx(shrink - theta, rel=0.10)
+    assert np.all(np.abs(pm - theta) > 10 * se)  # the bias it corrects is real
+
+
+def test_noise_psd_of_white_and_interpolated_noise() -> None:
+    """equations.noise_psd: white noise of sigma on the grid's own 200 Hz (density sigma^2 dt),
+    and white noise sampled at 50 Hz and linearly interpolated onto it (sigma^2 T at low
+    frequency), over 300 s, within 10 % (the median Welch average's scatter over ~50 bins and
+    ~230 segments: ~2 %); a slow signal alone (0.5 Hz, 1 rad) reads ~0."""
+    from offline_synth.identify.equations import noise_psd
+
+    rng = np.random.default_rng(5)
+    dt, n = 0.005, 60000
+    t = dt * np.arange(n)
+    assert noise_psd(0.003 * rng.normal(size=n), dt, dt) == pytest.approx(0.003**2 * dt, rel=0.10)
+    k = np.arange(0, n, 4)
+    slow = np.interp(np.arange(n), k, 0.2 * rng.normal(size=k.size))
+    assert noise_psd(slow, dt, 4 * dt) == pytest.approx(0.2**2 * 4 * dt, rel=0.10)
+    assert noise_psd(np.sin(2 * np.pi * 0.5 * t), dt, dt) < 1e-3 * 0.003**2 * dt
