@@ -25,10 +25,13 @@ Three parts, each from sitl flights kept in --work (a re-run reuses a flight who
    (sitl/scenario.py: SeedSequence(seed).spawn(3)[0], whatever the scenario), so a `passes` flight
    with the same --seed flies the same θ: the bench checks that both sidecars' "theta" are equal.
    Cruise: --scenario passes, moderate turbulence, --wind 3,-2,0, 240 s, truth low-passed at the
-   gain's cutoff. Two gains from the same `python -m offline_synth synth` command (the options
+   gain's cutoff. Three gains from the same `python -m offline_synth synth` command (the options
    are read from the shipped onboard/data/mtd_gpc_va.npz's synth_config, so each gain is made the
-   way the shipped one was): one from the identified TOML, one from the true θ's file (the base
-   file with its [coefficients] means replaced by θ, its stds kept). Each replays the cruise tlog
+   way the shipped one was): one from the identified TOML; the goal's reference, the true θ's
+   file with the identified file's σ (its [coefficients] means replaced by θ: only the means
+   differ, so the comparison is what identify's error in the means does to the estimate); and,
+   beside it, the true θ with the base's σ (Table 5's: a gain's parametric variance follows its
+   file's σ, so this one's coverage is the prior's, not the truth's). Each replays the cruise tlog
    (`python -m onboard replay --gain G --fallback-gain none`) and is scored by sitl/score.py:
    horizontal RMS of every valid row against the low-passed truth, and the ±2σ coverage of the
    total covariance, N and E. Goals, per draw: |RMS(identified) / RMS(true θ) − 1| <= 0.20 and
@@ -432,11 +435,18 @@ def e2e_draw(flight: dict[str, Any], a: argparse.Namespace) -> dict[str, Any]:
     true_toml = d / "true_theta.toml"
     true_toml.write_text(with_means(base_text(a.base), flight["theta"]))
     ident = Path(flight["dir"]) / "identified.toml"
+    # the goal's reference: the true means with the identified file's sigmas (only the means differ)
+    same_toml = d / "true_theta_identified_sigma.toml"
+    same_toml.write_text(with_means(ident.read_text(encoding="utf-8"), flight["theta"]))
     g_true = synth(true_toml, d / "gain_true_va.npz", a.synth_args, a.reuse)
+    g_same = synth(same_toml, d / "gain_true_idsigma_va.npz", a.synth_args, a.reuse)
     g_id = synth(ident, d / "gain_identified_va.npz", a.synth_args, a.reuse)
     st, si = replay_score(d, g_true, "true", a.reuse), replay_score(d, g_id, "identified", a.reuse)
-    ok = e2e_verdict(si.hrms_all_mps, st.hrms_all_mps, si.coverage2_ne, st.coverage2_ne)
-    return {"seed": seed, "true": asdict(st), "identified": asdict(si), "ok": ok}
+    ss = replay_score(d, g_same, "true_idsigma", a.reuse)
+    ok = e2e_verdict(si.hrms_all_mps, ss.hrms_all_mps, si.coverage2_ne, ss.coverage2_ne)
+    ok_base = e2e_verdict(si.hrms_all_mps, st.hrms_all_mps, si.coverage2_ne, st.coverage2_ne)
+    return {"seed": seed, "true": asdict(st), "true_identified_sigma": asdict(ss), "identified": asdict(si),
+            "ok": ok, "ok_vs_base_sigma": ok_base}  # fmt: skip
 
 
 def jsbsim_part(a: argparse.Namespace) -> dict[str, Any]:
@@ -512,19 +522,25 @@ def campaign_table(stats: Sequence[CoefficientStats]) -> list[str]:
 
 
 def e2e_table(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The e2e rows: the goal against the true θ with the identified file's σ ("true θ"); the
+    true θ with the base's σ beside it ("true θ, base σ": its parametric variance is the prior's)."""
     lines = [
         "| Draw (seed) | hRMS true θ m/s | hRMS identified m/s | ratio − 1 | ±2σ N,E true θ "
-        "| ±2σ N,E identified | valid rows true / identified | Goal |",
-        "|---|---|---|---|---|---|---|---|",
+        "| ±2σ N,E identified | Goal | hRMS, ±2σ N,E true θ with the base's σ | Goal vs it | valid rows |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        t, i = r["true"], r["identified"]
+        t, i = r.get("true_identified_sigma", r["true"]), r["identified"]
+        b = r["true"]
         lines.append(
             f"| {r['seed']} | {_f(t['hrms_all_mps'])} | {_f(i['hrms_all_mps'])} "
             f"| {i['hrms_all_mps'] / t['hrms_all_mps'] - 1:+.3f} "
             f"| {_f(t['coverage2_ne'][0], 2)},{_f(t['coverage2_ne'][1], 2)} "
             f"| {_f(i['coverage2_ne'][0], 2)},{_f(i['coverage2_ne'][1], 2)} "
-            f"| {t['valid_rows']} / {i['valid_rows']} of {t['rows']} | {'pass' if r['ok'] else 'FAIL'} |"
+            f"| {'pass' if r['ok'] else 'FAIL'} "
+            f"| {_f(b['hrms_all_mps'])}, {_f(b['coverage2_ne'][0], 2)},{_f(b['coverage2_ne'][1], 2)} "
+            f"| {'pass' if r.get('ok_vs_base_sigma', r['ok']) else 'FAIL'} "
+            f"| {t['valid_rows']} / {i['valid_rows']} of {t['rows']} |"
         )
     return lines
 

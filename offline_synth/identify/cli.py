@@ -9,12 +9,16 @@ import sys
 EPILOG = """\
 What it fits (offline_synth/identify/): the pitch, roll and yaw moment equations in the frequency
 domain (0.1-2 Hz by default) over the maneuver windows found in the inputs, with the measured
-specific force standing in for alpha and beta (so the gusts drop out), the servo lag estimated
-per surface group, and sigmas corrected for coloured residuals. Identified: Cma, Cmq, Cmde, Clb,
-Clp, Clda, Cnb, Cnr, Cnda, Cndr (and Clr, Cldr, Cnp where the base declares them), each only when
+specific force standing in for alpha and beta (so the gusts drop out), a servo model (lag, delay,
+backlash) from the fits' likelihood, bias-compensated for the sensors' noise, sigmas corrected for
+coloured residuals; the side force against the kinematic sideslip (GNSS velocity minus the log's
+wind, instrumental variables: CYb, beta's scale, so Clb and Cnb too); the lift constant from the
+flight path's alpha (CZ0 or CL0); the axial force balance (CX0 or CD0, and the thrust's scale,
+written into the propulsion's ct0 / ct). Identified: Cma, Cmq, Cmde, Clb, Clp, Clda, Cnb, Cnr,
+Cnda, Cndr, CYb, CZ0, CX0 (and Clr, Cldr, Cnp, Cmad where the base declares them), each only when
 the flight's sigma is below the base's. Kept at the base's mean and sigma, with the reason: the
-force coefficients (CX*, CZ*, CY*: they need the flow angles, which a gusty flight with a pitot
-alone does not give), the moments' constants and the propulsion.
+other force derivatives (CZa, the CX alpha terms, the CY rate and control terms) and the
+moments' constants.
 
 Logs: .tlog (SERVO_OUTPUT_RAW at >= 50 Hz, better 100 Hz; HIGHRES_IMU; ATTITUDE; LOCAL_POSITION_NED;
 VFR_HUD) or .ulg; fly docs/identification-flight.md's sequence.
@@ -33,9 +37,10 @@ Example:
 def add_identify(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "identify",
-        help="identify an airframe's moment coefficients, with sigmas, from flight logs (issue #16)",
+        help="identify an airframe's coefficients, with sigmas, from flight logs (issue #16)",
         description="Read flight logs (.tlog or .ulg) with excitation maneuvers through the runtime's "
-        "decoders, fit the airframe's moment coefficients by frequency-domain equation error and write "
+        "decoders, fit the airframe's coefficients (moment and side-force equations, steady balances) "
+        "and write "
         "an airframe TOML (the base's, with the identified coefficients' means and sigmas) that "
         "`synth` takes unchanged.",
         epilog=EPILOG,

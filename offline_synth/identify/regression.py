@@ -69,9 +69,11 @@ class Fit:
         return np.sqrt(np.diag(self.cov) / np.diag(self.cov_white))
 
 
-def _smoothed_spectrum(
+def smoothed_spectrum(
     freqs: NDArray[np.float64], power: NDArray[np.float64], band_hz: float
 ) -> NDArray[np.float64]:
+    """``power`` at each of ``freqs`` averaged over the bins within ``band_hz`` of it (the
+    smoothed periodogram of the module docstring; also the side-force fit's weights)."""
     order = np.argsort(freqs)
     f, p = freqs[order], power[order]
     c = np.concatenate([[0.0], np.cumsum(p)])
@@ -111,7 +113,7 @@ def fit_complex(
     s2 = float(np.sum(np.abs(e) ** 2)) / dof  # variance per real row: |e|^2 holds two
     cov_white = s2 * inv
     # S_vv(f_k): the mean of |e|^2 / 2 per real part near f_k, scaled for the fitted dof
-    S = _smoothed_spectrum(freqs_hz, np.abs(e) ** 2 / 2.0, band_hz) * n / dof
+    S = smoothed_spectrum(freqs_hz, np.abs(e) ** 2 / 2.0, band_hz) * n / dof
     meat = (A[: len(y)].T * S) @ A[: len(y)] + (A[len(y) :].T * S) @ A[len(y) :]
     cov = inv @ meat @ inv
     ss = float(np.sum(np.abs(y - y.mean()) ** 2))

@@ -68,6 +68,9 @@ DELAY_GRID_S = np.arange(0.0, 0.0301, 0.005)
 MIN_RATE_FACTOR = 5.0  # every stream at >= 5 x the band's top (2 Hz: 10 Hz)
 CORRELATION_REPORTED = 0.95  # the shared servo timing correlates every estimate by ~0.9
 MIN_R_SQUARED = 0.8  # an equation that explains less of the measured moment identifies nothing
+# the side-force fit's least R^2: 0.29-0.90 on 40 sitl flights (the gust stays in its residual);
+# JSBSim's Rascal110 in its own rotational (Milspec) turbulence: -0.11
+SIDE_MIN_R_SQUARED = 0.2
 BACKLASH_GRID_RAD = np.radians(np.arange(0.0, 3.01, 0.5))
 SERVO_UNITS = (1e-3, 1e-3, 1e-3)  # s, s, rad: the servo search's scale (1 ms, 1 ms, 1 mrad)
 SERVO_SIGMA_CAP = 10.0  # the largest sigma of a servo-model direction, in SERVO_UNITS (a flat likelihood)
@@ -399,7 +402,9 @@ def identify_logs(
     eqs = _fit(pb, models)
     missing = pb.missing
     side, side_why = _sideslip(pb, items, base, models, cfg, progress)
-    if side is not None and side.CYb_sigma < base.coefficients[COEFFICIENT_NAMES.index("CYb")].std:
+    roll_r2 = eqs["roll"].fit.r_squared if "roll" in eqs else float("nan")
+    side_result = _side_result(side, base, roll_r2) if side is not None else None
+    if side is not None and side_result is not None and side_result.identified:
         # beta's scale from the side-force fit: CY_b's mean and sigma in every conversion (Clb, Cnb)
         j = FORCE_DERIVATIVES.index("CY_b")
         fd_mean, fd_cov = fd_mean.copy(), fd_cov.copy()
@@ -432,8 +437,8 @@ def identify_logs(
     axial = fit_axial(steady_logs, base, alpha_trim, theta1, std1)
     axial_results, thrust_scale = _axial_results(axial, base, alpha_trim)
     axial_results.update(lift_result)
-    if side is not None:
-        axial_results["CYb"] = _side_result(side, base)
+    if side_result is not None:
+        axial_results["CYb"] = side_result
     elif side_why:
         c = base.coefficients[COEFFICIENT_NAMES.index("CYb")]
         axial_results["CYb"] = CoefficientResult("CYb", c.mean, c.std, False, c.mean, c.std, side_why)
@@ -519,9 +524,16 @@ def _sideslip(
         return None, f"no side-force fit: {exc}"
 
 
-def _side_result(side: SideslipResult, base: Airframe) -> CoefficientResult:
+def _side_result(side: SideslipResult, base: Airframe, roll_r2: float) -> CoefficientResult:
+    """CYb's result: identified when the side-force fit explains at least SIDE_MIN_R_SQUARED of
+    the side force (its R^2 is low by nature: the gust is in the residual), the roll equation
+    holds (MIN_R_SQUARED) and the sigma is below the base's."""
     c = base.coefficients[COEFFICIENT_NAMES.index("CYb")]
     est, sig = side.CYb, side.CYb_sigma
+    if not (side.r_squared >= SIDE_MIN_R_SQUARED and roll_r2 >= MIN_R_SQUARED):
+        why = (f"the fit does not hold (side force R^2 {side.r_squared:.2f}, >= {SIDE_MIN_R_SQUARED} needed; "
+               f"roll R^2 {roll_r2:.2f}, >= {MIN_R_SQUARED} needed)")  # fmt: skip
+        return CoefficientResult("CYb", c.mean, c.std, False, c.mean, c.std, why, est, sig)
     if sig < c.std or c.std == 0.0:
         return CoefficientResult("CYb", est, sig, True, c.mean, c.std, "identified", est, sig)
     why = f"the flight's sigma {sig:.3g} is not below the base's {c.std:.3g}"

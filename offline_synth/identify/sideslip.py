@@ -61,7 +61,7 @@ from offline_synth.identify.equations import ServoModel, servo_response
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.fourier import WindowTransform, window_frequencies_hz
 from offline_synth.identify.maneuvers import Window, merge_overlapping
-from offline_synth.identify.regression import Fit, _smoothed_spectrum, fit_complex
+from offline_synth.identify.regression import Fit, fit_complex, smoothed_spectrum
 
 SIDE_AXES = ("aileron", "rudder")  # the windows the side-force equation is fitted over
 PARAMS = ("CY0", "CYb", "CYp", "CYr", "CYda", "CYdr")
@@ -308,7 +308,7 @@ def _k_class(y: NDArray[np.complex128], X: NDArray[np.complex128], Z: NDArray[np
     n = len(y)
     ec = e[:n] + 1j * e[n:]
     dof = max(2 * n - A.shape[1], 1)
-    S = _smoothed_spectrum(freqs, np.abs(ec) ** 2 / 2.0, SPECTRUM_BAND_HZ) * 2 * n / dof
+    S = smoothed_spectrum(freqs, np.abs(ec) ** 2 / 2.0, SPECTRUM_BAND_HZ) * 2 * n / dof
     meat = (Ak[:n].T * S) @ Ak[:n] + (Ak[n:].T * S) @ Ak[n:]
     cov = inv @ meat @ inv.T
     s2 = float(np.sum(e**2)) / dof
@@ -330,7 +330,7 @@ def _solve(wins: Sequence[_Win], betas: Sequence[NDArray[np.float64]], method: s
         )
     liml = method == "liml"
     first = _k_class(y, X, Z, freqs, liml)  # unweighted, for the residual spectrum
-    S = _smoothed_spectrum(freqs, np.abs(first.residual) ** 2 / 2.0, SPECTRUM_BAND_HZ)
+    S = smoothed_spectrum(freqs, np.abs(first.residual) ** 2 / 2.0, SPECTRUM_BAND_HZ)
     return _k_class(y, X, Z, freqs, liml, 1.0 / np.sqrt(np.maximum(S, S.max() * 1e-12)))
 
 

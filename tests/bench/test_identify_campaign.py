@@ -146,3 +146,15 @@ def test_bad_usage_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) ->
     assert err == ["identify_campaign: error: --jobs must be 1 or 2, got 3",
                    "identify_campaign: error: --e2e must be in 0..--flights (4), got 5"]  # fmt: skip
     assert ic.json_ready({"x": (math.nan, 1.0)}) == {"x": [None, 1.0]}
+
+
+def test_e2e_table_judges_against_the_same_sigma_reference() -> None:
+    # identified 0.81 vs the same-sigma reference 0.84 (within 0.05: pass) and vs the base-sigma
+    # one 0.94 (0.13 apart: FAIL), as on draw 2003 of the campaign
+    sc = {"hrms_all_mps": 0.47, "valid_rows": 10, "rows": 12}
+    row = {"seed": 2003, "true": {**sc, "coverage2_ne": [0.94, 0.89]},
+           "true_identified_sigma": {**sc, "coverage2_ne": [0.84, 0.88]},
+           "identified": {**sc, "coverage2_ne": [0.81, 0.88]},
+           "ok": True, "ok_vs_base_sigma": False}  # fmt: skip
+    line = ic.e2e_table([row])[-1]
+    assert "| 0.84,0.88 | 0.81,0.88 | pass |" in line and line.rstrip().endswith("| FAIL | 10 / 10 of 12 |")

@@ -23,12 +23,14 @@ import math
 import numpy as np
 import pytest
 
-from offline_synth.airframe import load_airframe
+from offline_synth.airframe import COEFFICIENT_NAMES, load_airframe
 from offline_synth.identify.equations import ServoModel
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.maneuvers import Window
-from offline_synth.identify.run import IdentifyConfig, _with_windows
+from offline_synth.identify.run import IdentifyConfig, _side_result, _with_windows
 from offline_synth.identify.sideslip import (
+    PARAMS,
+    SideslipResult,
     estimate_wind,
     excitation_steps,
     identify_sideslip,
@@ -135,3 +137,22 @@ def test_liml_in_a_gust_with_feedback_is_unbiased_with_an_honest_sigma() -> None
         z.append((res.CYb - cyb) / res.CYb_sigma)
     assert abs(float(np.mean(rel))) < 0.035
     assert 0.5 < math.sqrt(float(np.mean(np.square(z)))) < 2.0
+
+
+def test_a_side_force_fit_that_does_not_hold_identifies_nothing() -> None:
+    """run._side_result's guard (its thresholds: SIDE_MIN_R_SQUARED for the side force, whose R^2
+    was 0.29-0.90 on 40 sitl flights and -0.11 in JSBSim's rotational turbulence; MIN_R_SQUARED
+    for the roll equation): a fit below either keeps the base's CYb and says why."""
+    af = load_airframe(None)
+    base_cyb = af.coefficients[COEFFICIENT_NAMES.index("CYb")].mean
+
+    def fit(r2: float) -> SideslipResult:
+        return SideslipResult(-0.3, 0.01, 0.01, 0.0, PARAMS, np.zeros(len(PARAMS)), np.eye(len(PARAMS)),
+                              r2, 1.0, (), 4, 50, "liml")  # fmt: skip
+
+    ok = _side_result(fit(0.5), af, 0.99)
+    assert ok.identified and ok.estimate == -0.3
+    bad = _side_result(fit(-0.11), af, 0.99)
+    assert not bad.identified and bad.estimate == base_cyb and "side force R^2 -0.11" in bad.reason
+    assert bad.fitted == -0.3  # the flight's value is still reported
+    assert not _side_result(fit(0.5), af, 0.47).identified
