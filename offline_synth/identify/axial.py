@@ -266,12 +266,13 @@ def _fit_blocks(
     return th, res, cov, r1
 
 
-def drag_offset_target(af: Airframe, alpha_trim_rad: float) -> tuple[str, float] | None:
-    """(coefficient, factor) the axial offset dCX0 is written to: CX0 itself, or CD0 with
-    -1 / cos(alpha_trim) (C_X = -C_D cos a + C_L sin a); None if the base declares neither."""
+def offset_target(af: Airframe, body: str, wind: str, alpha_trim_rad: float) -> tuple[str, float] | None:
+    """(coefficient, factor) a body-axis offset (dCX0, dCZ0) is written to: the body-axis constant
+    ``body`` itself (CX0, CZ0), or the stability-axis one ``wind`` (CD0, CL0) with -1 / cos(alpha_trim)
+    (C_X = -C_D cos a + C_L sin a, C_Z = -C_D sin a - C_L cos a); None if the base declares neither."""
     declared = {c.name for c in af.coefficients if c.declared}
-    if "CX0" in declared:
-        return "CX0", 1.0
-    if "CD0" in declared:
-        return "CD0", -1.0 / math.cos(alpha_trim_rad)
+    if body in declared:
+        return body, 1.0
+    if wind in declared:
+        return wind, -1.0 / math.cos(alpha_trim_rad)
     return None

@@ -100,14 +100,3 @@ def fit_incidence(
         winds_ned_mps=tuple(winds),
         skipped=tuple(skipped),
     )
-
-
-def lift_offset_target(af: Airframe, alpha_trim_rad: float) -> tuple[str, float] | None:
-    """(coefficient, factor) dCZ0 is written to: CZ0, or CL0 with -1 / cos(alpha_trim); None
-    if the base declares neither."""
-    declared = {c.name for c in af.coefficients if c.declared}
-    if "CZ0" in declared:
-        return "CZ0", 1.0
-    if "CL0" in declared:
-        return "CL0", -1.0 / math.cos(alpha_trim_rad)
-    return None

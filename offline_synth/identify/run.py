@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from offline_synth.airframe import COEFFICIENT_NAMES, Airframe
 from offline_synth.errors import IdentifyError
-from offline_synth.identify.axial import AxialFit, drag_offset_target, fit_axial
+from offline_synth.identify.axial import AxialFit, fit_axial, offset_target
 from offline_synth.identify.equations import (
     FORCE_DERIVATIVES,
     BodySignals,
@@ -43,7 +43,7 @@ from offline_synth.identify.equations import (
     servo_response,
 )
 from offline_synth.identify.flight_log import FlightLog, read_flight_log
-from offline_synth.identify.incidence import IncidenceFit, fit_incidence, lift_offset_target
+from offline_synth.identify.incidence import IncidenceFit, fit_incidence
 from offline_synth.identify.maneuvers import (
     BUSY_RAD,
     ManeuverConfig,
@@ -546,7 +546,7 @@ def _lift_result(
     """The lift constant's result (incidence) and the coefficients and sigmas the axial balance
     is then fitted about (the base's, with the lift constant identified if it is)."""
     th, sd = base.theta_mean.copy(), base.theta_std.copy()
-    target = lift_offset_target(base, alpha_trim)
+    target = offset_target(base, "CZ0", "CL0", alpha_trim)
     if inc is None or target is None:
         return {}, th, sd
     name, factor = target
@@ -565,7 +565,7 @@ def _axial_results(
 ) -> tuple[dict[str, CoefficientResult], ThrustScale | None]:
     """The drag constant's result and the thrust scale from the axial balance (axial); the
     scale is written only with an identified drag constant (the two are one joint estimate)."""
-    target = drag_offset_target(base, alpha_trim)
+    target = offset_target(base, "CX0", "CD0", alpha_trim)
     if ax is None or target is None:
         return {}, None
     name, factor = target
