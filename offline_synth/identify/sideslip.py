@@ -57,7 +57,7 @@ from numpy.typing import NDArray
 from offline_synth.airframe import Airframe
 from offline_synth.dynamics import R_ned_from_body
 from offline_synth.errors import IdentifyError
-from offline_synth.identify.equations import ServoModel, servo_response
+from offline_synth.identify.equations import ServoModel, body_signals, servo_response
 from offline_synth.identify.flight_log import FlightLog
 from offline_synth.identify.fourier import WindowTransform, window_frequencies_hz
 from offline_synth.identify.maneuvers import Window, merge_overlapping
@@ -205,27 +205,18 @@ def _prepare(
     f_max_hz: float,
     detrend_order: int,
 ) -> list[_Win]:
-    S, b, m = base.area_m2, base.span_m, base.mass_kg
+    S, m = base.area_m2, base.mass_kg
     out = []
     for li, (log, windows) in enumerate(logs):
-        V = np.maximum(log.airspeed_mps, 1.0)
-        qS = 0.5 * base.trim.rho_kg_m3 * V**2 * S
-        if log.accel_frd_mps2 is not None:
-            fy: NDArray[np.float64] | None = log.accel_frd_mps2[:, 1]
-        else:
-            fy = None
-            R = _body_axes(log)
-            vel_b = np.einsum("kji,kj->ki", R, log.vel_ned_mps)
-            g_b = np.einsum("kji,j->ki", R, np.array([0.0, 0.0, base.trim.gravity_mps2]))
-            rest = np.cross(log.rates_radps, vel_b)[:, 1] - g_b[:, 1]
+        sig = body_signals(log, base)  # qbar, p^, r^ and the velocity's derivative form as the moment fits'
+        qS = sig.qbar * S
         da = servo_response(log.inputs[:, 1], log.dt_s, servo)
         dr = servo_response(log.inputs[:, 3], log.dt_s, servo)
         steps = [
             servo_response(excitation_steps(log.inputs[:, j], log.t_s, log.command_period_s), log.dt_s, servo)
             for j in (1, 3)
         ]
-        p_hat = log.rates_radps[:, 0] * b / (2 * V)
-        r_hat = log.rates_radps[:, 2] * b / (2 * V)
+        p_hat, r_hat, one = sig.hats["p_hat"], sig.hats["r_hat"], sig.hats["one"]
         for k0, k1 in merged_side_windows(windows):
             sl = slice(k0, k1)
             t = log.t_s[sl]
@@ -233,12 +224,12 @@ def _prepare(
             if f.size == 0:
                 continue
             T = WindowTransform(t, f)
-            if fy is not None:
-                y = m * T.of(fy[sl])
-            else:
-                y = m * (T.of_derivative(vel_b[sl, 1]) + T.of(rest[sl]))
+            if sig.accel is not None:
+                y = m * T.of(sig.accel[sl, 1])
+            else:  # f = v_b' + omega x v_b - R_bn g (equations' docstring)
+                y = m * (T.of_derivative(sig.vel_b[sl, 1]) + T.of(sig.coriolis_minus_g[sl, 1]))
             q = qS[sl]
-            fixed = np.stack([T.of(q * x[sl]) for x in (np.ones(len(V)), p_hat, r_hat, da, dr)], axis=1)
+            fixed = np.stack([T.of(q * x[sl]) for x in (one, p_hat, r_hat, da, dr)], axis=1)
             x = 2.0 * (t - t[0]) / (t[-1] - t[0]) - 1.0  # Legendre polynomials on the window
             poly = np.stack([T.of(Legendre.basis(i)(x)) for i in range(detrend_order + 1)], axis=1)
             inst = np.stack([T.of(q * (z[sl] - z[sl][0])) / (1.0 + 1j * T.w * tau)
